@@ -20,14 +20,18 @@ Threads and queues
   timeout, at the *bus time* ``now = t_last + (clock() - rx_last)``: the last frame's bus
   time stamp plus the monotonic time since it was received. When the inputs stop, bus time
   still advances, so the engine finds them stale and keeps publishing estimates marked not
-  available. Before the first frame there is no bus time and nothing is sent (a node that
-  hears nobody gets no acknowledgement anyway). The frames due go into the bounded send queue
-  (overflow counted). After each poll that produced frames (so at least at the estimate
-  rate) it publishes a snapshot of the engine counters and of ``Engine.report`` (a tuple of
-  frozen :class:`~tirevs.engine.WheelReport`) for other threads, and every
-  ``service.health_period_s`` it logs the health line. A frame with a time stamp that is not
-  finite never becomes the bus time (the engine counts it as BAD_TIMESTAMP). At most every
-  ``LOG_PERIOD_S`` one line lists the bad input of each kind the engine counted meanwhile.
+  available. (An observer that falls behind, on a starved machine, therefore publishes its
+  estimates late by as much, skips the instants it missed, and marks an input stale once it
+  is behind by more than that input's stale time: estimates stay on the real-time clock
+  rather than come in a burst.) Before the first frame there is no bus time and nothing is
+  sent (a node that hears nobody gets no acknowledgement anyway). The frames due go into the
+  bounded send queue (overflow counted). After each poll that produced frames (so at least
+  at the estimate rate) it publishes a snapshot of the engine counters and of
+  ``Engine.report`` (a tuple of frozen :class:`~tirevs.engine.WheelReport`) for other
+  threads, and every ``service.health_period_s`` it logs the health line. A frame with a
+  time stamp that is not finite never becomes the bus time (the engine counts it as
+  BAD_TIMESTAMP). At most every ``LOG_PERIOD_S`` one line lists the bad input of each kind
+  the engine counted meanwhile.
 * The **publisher** thread sends with ``bus.send(msg, timeout=SEND_TIMEOUT_S)``. A send
   that fails (:class:`can.CanError`, ENOBUFS included, which SocketCAN raises at once) is
   counted, logged rate-limited and retried up to ``SEND_RETRIES`` times with an exponential

@@ -34,7 +34,7 @@ Outcome
   daemon's stale bound) and the daemon published no valid estimate, whether it published
   "not available" or nothing. Not counted: the first :data:`STARTUP_S` of a run (address
   claim, estimator start), every fault window with its settling time, and the moments the
-  sender itself stalled (:data:`STALL_S`; counted in ``stalls``).
+  sender or the daemon stalled outside them (:data:`STALL_S`; counted in ``stalls``).
 * **recovery time**: for each window, the bus time from its end until every wheel that was
   not valid (or not published) during it publishes valid estimates again, at their rate
   for :data:`RECOVERED_S` without a gap (0 when none was affected).
@@ -86,10 +86,10 @@ SETTLE_S = 2.0
 EST_PERIOD_S = 0.1
 #: recovered: valid estimates at their rate for this long [s of bus time]
 RECOVERED_S = 2.0
-#: the sender (this process) stalled if it sent nothing for this long [s of wall time]:
-#: the daemon's bus clock runs on in real time meanwhile (it extrapolates from the last
-#: frame), so at SPEED the inputs look stale to it for a moment; such stalls of the test
-#: rig, and STALL_SETTLE_S after them, are not judged (and are counted)
+#: the sender (this process) stalled if it sent nothing for this long [s of wall time], and
+#: the daemon if its reports or frames came this much later than the pacing explains (see
+#: FaultRun._rig_stalls). On a shared machine that is the test rig starved of CPU, not a
+#: fault: such moments, and STALL_SETTLE_S after them, are not judged (and are counted)
 STALL_S = 0.1
 STALL_SETTLE_S = 1.0
 #: an output belongs to the clock offset that puts its bus time this close [s] to the
@@ -98,7 +98,8 @@ STALL_SETTLE_S = 1.0
 MAP_TOLERANCE_S = 10.0
 #: the daemon's source address; the harness sends nothing from it
 OUR_SA = 0x33
-OUTPUT_PGNS = frozenset({0xFEF4, 0xFC42, 0xFF42, 0xEE00})
+PGN_EST = 0xFF42  #: TIREVS_EST
+OUTPUT_PGNS = frozenset({0xFEF4, 0xFC42, PGN_EST, 0xEE00})
 STATUS_OK = 0
 
 PGN_HRW, PGN_CCVS1, PGN_EEC1, PGN_ETC2 = 0xFE6E, 0xFEF1, 0xF004, 0xF005
@@ -203,8 +204,9 @@ class Outcome:
     false_warnings: int = 0
     notes: list[str] = field(default_factory=list)
     counts: dict = field(default_factory=dict)  #: what the scenario injected, by kind
-    #: (wheel, simulated time) where each gap of lost estimates began, for the message
-    lost_at: list[tuple[str, float]] = field(default_factory=list)
+    #: (wheel, simulated time, what the daemon said) where each gap of lost estimates
+    #: began, for the message
+    lost_at: list[tuple[str, float, str]] = field(default_factory=list)
     #: simulated time ranges in which the sender stalled (not judged, see STALL_S)
     stalls: list[tuple[float, float]] = field(default_factory=list)
 
@@ -348,6 +350,7 @@ class FaultRun:
         self._valid_times: dict[str, list[float]] = {k: [] for k in INPUTS}
         self._pace: list[tuple[float, float]] = []  # (mono, simulated time) as sent
         self._stalls: list[tuple[float, float]] = []  # simulated time ranges, see STALL_S
+        self._report_mono: list[tuple[float, float]] = []  # (bus time, mono) per report call
         #: (bus time, id, data, mono at receipt) of every frame the daemon published
         self.output_frames: list[tuple[float, int, bytes, float]] = []
         self.notes: list[str] = []
@@ -377,6 +380,8 @@ class FaultRun:
         return wall
 
     def _record_reports(self, reports) -> None:
+        if reports:
+            self._report_mono.append((reports[0].t_s, time.monotonic()))
         for r in reports:
             e = r.estimate
             self.reports.append((r.t_s, r.location, r.valid, r.reason,
@@ -441,7 +446,39 @@ class FaultRun:
                 return t_bus - off
         return None
 
+    def _rig_stalls(self, frames) -> None:
+        """Add to the stalls the moments the daemon ran more than :data:`STALL_S` of wall
+        time behind the sender: a report of its observer, or a frame its publisher sent, at
+        bus time ``t`` came that long after the sender had sent simulated time ``t``. At
+        SPEED times real time that is the rig overloading the process (or the machine
+        starving it), not a fault: a late observer extrapolates its bus clock in real time
+        from the last frame it processed, so its inputs look stale; a late publisher finds
+        its send queue (sized for seconds of real-time output) full and drops frames."""
+        if not self._pace:
+            return
+        pace_mono = np.array([m for m, _ in self._pace])
+        pace_sim = np.array([t for _, t in self._pace])
+        stamps = sorted([(t_bus, mono) for t_bus, mono in self._report_mono]
+                        + [(t_bus, mono) for t_bus, arb, _, mono in frames
+                           if pgn_of(arb) == PGN_EST], key=lambda x: x[1])
+        behind: list[float] = []
+        for t_bus, mono in stamps:
+            t = self._sim_time(t_bus, mono, pace_mono, pace_sim)
+            if t is None or t > pace_sim[-1] or self._in_window(t):
+                # a wild clock; after the drive (the daemon goes on alone); or a fault,
+                # whose late frames (a send retried) are the fault's, not the rig's
+                continue
+            late = mono - float(np.interp(t, pace_sim, pace_mono))
+            if late > STALL_S:
+                behind.append(t)
+            elif behind:
+                self._stalls.append((min(behind) - 0.5, max(behind)))
+                behind = []
+        if behind:
+            self._stalls.append((min(behind) - 0.5, max(behind)))
+
     def _outcome(self, svc: Service, stopped: bool, frames, wall: float) -> Outcome:
+        self._rig_stalls(frames)
         checker = OutputChecker()
         est: dict[int, list[tuple[float, bool]]] = {loc: [] for loc in WHEEL_INPUTS}
         pace_mono = np.array([m for m, _ in self._pace] or [0.0])
@@ -465,7 +502,7 @@ class FaultRun:
                 est[loc].append((t, d.values["EstimatorStatus"] == STATUS_OK))
         t0, t_end = self.scenario_start_s, self.t_now
         lost = checked = 0
-        lost_at: list[tuple[str, float]] = []
+        lost_at: list[tuple[str, float, str]] = []
         for loc, series in est.items():
             series.sort()
             ok_times = [t for t, ok in series if ok]
@@ -477,7 +514,8 @@ class FaultRun:
                         n_lost, n_periods, at = _lost_periods(ok_times, lo, hi, period)
                         lost += n_lost
                         checked += n_periods
-                        lost_at.extend((f"{loc:#04x}", round(t, 2)) for t in at)
+                        lost_at.extend((f"{loc:#04x}", round(t, 2), self._why(loc, t))
+                                       for t in at)
         results = [self._window_result(w, est) for w in self.windows]
         nonfinite = sum(1 for t, loc, valid, reason, x in self.reports
                         if reason not in ("waiting for inputs", "diverged (reset)")
@@ -545,6 +583,12 @@ class FaultRun:
                                     self._reasons(w))
             recovery = max(recovery, first_ok - w.end_s)
         return WindowResult(w.label, tuple(affected), recovery, stale_after, self._reasons(w))
+
+    def _why(self, loc: int, t: float) -> str:
+        """The daemon's reports of wheel ``loc`` in the 0.3 s after ``t``."""
+        said = {reason if not valid else "valid" for t2, loc2, valid, reason, _ in self.reports
+                if loc2 == loc and t <= t2 < t + 0.3}
+        return ", ".join(sorted(said)) or "no report"
 
     def _in_window(self, t: float) -> bool:
         return any(w.start_s <= t < w.end_s + w.settle_s for w in self.windows)

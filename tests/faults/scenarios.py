@@ -41,17 +41,26 @@ _CK = [WheelCheckpoint(0x10, 40.0, 8.0, 0.5, 0.01, 2),
        WheelCheckpoint(0x11, 40.0, 8.0, 0.5, 0.01, 2)]
 
 
+class Lines(list):
+    """Captured log lines; ``arrived`` is set at each new one (any thread may wait on it)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.arrived = threading.Event()
+
+
 @contextlib.contextmanager
 def captured(level: int = logging.WARNING, logger: str = "tirevs",
-             contains: str = "") -> Iterator[list[str]]:
+             contains: str = "") -> Iterator[Lines]:
     """The messages ``logger`` logs at ``level`` or above within the block (the logger's
     level lowered to ``level`` meanwhile, so that INFO lines can be seen too)."""
-    lines: list[str] = []
+    lines = Lines()
 
     class Capture(logging.Handler):
         def emit(self, record: logging.LogRecord) -> None:
             if contains in record.getMessage():
                 lines.append(record.getMessage())
+                lines.arrived.set()
 
     log_ = logging.getLogger(logger)
     handler, old = Capture(level), log_.level
@@ -382,9 +391,10 @@ def bus_faults() -> Outcome:
 
         run = FaultRun(
             "bus faults", "", duration_s=30.0, config=make_config(channel),
-            windows=[Window("send ENOBUFS", 8.0, 9.5, realtime=True, realtime_after_s=1.0),
+            # from 7.5 s: estimates made just before the fault may be sent just after it
+            windows=[Window("send ENOBUFS", 7.5, 9.5, realtime=True, realtime_after_s=1.0),
                      Window("one receive error", 13.0, 13.05, settle_s=1.0),
-                     Window("interface gone", 16.0, 18.0, realtime=True, settle_s=4.0,
+                     Window("interface gone", 15.5, 18.0, realtime=True, settle_s=4.0,
                             realtime_after_s=2.0)],
             actions=[(8.0, arm(send_fails=True)), (9.5, arm(send_fails=False)),
                      (13.0, arm(recv_exception=can.CanOperationError("Error receiving: "
@@ -635,6 +645,17 @@ def reload(folder: Path) -> ReloadResult:
     def on_service(svc) -> None:
         previous.update(install_signal_handlers(svc))
 
+    def sighup(done: str) -> None:
+        """Send SIGHUP, then hold the drive until the daemon has logged ``done`` (so that the
+        next change of the file cannot overtake a reload that a busy machine delays)."""
+        n = sum(done in line for line in lines)
+        lines.arrived.clear()
+        os.kill(os.getpid(), signal.SIGHUP)
+        deadline = time.monotonic() + 10.0
+        while sum(done in line for line in lines) == n and time.monotonic() < deadline:
+            lines.arrived.wait(0.5)
+            lines.arrived.clear()
+
     def change(run: FaultRun) -> None:
         wheels = [dict(w) for w in __import__("yaml").safe_load(path.read_text())["wheels"]]
         wheels[0]["brake_radius_m"] = 0.47
@@ -642,11 +663,11 @@ def reload(folder: Path) -> ReloadResult:
                      warning={"under_fraction": 0.25}, wheels=wheels,
                      bus={"interface": "virtual", "channel": "elsewhere",
                           "kwargs": {"preserve_timestamps": True}})
-        os.kill(os.getpid(), signal.SIGHUP)
+        sighup("not reloaded")
 
     def break_it(run: FaultRun) -> None:
         path.write_text("output: {estimate_rate_hz: [\n")
-        os.kill(os.getpid(), signal.SIGHUP)
+        sighup("is kept")
 
     run = FaultRun("SIGHUP reload", "", duration_s=22.0, config=cfg, on_service=on_service,
                    actions=[(10.0, change), (16.0, break_it)],

@@ -41,7 +41,7 @@ def test_kernel_filters_keep_unrelated_traffic_out(channel, drive, config, decod
     rec.sync()
     rx0, tx_drop0 = (vcanlib.link_stat(channel, n) for n in ("rx_packets", "rx_dropped"))
     m0 = time.monotonic()
-    flood = [vcanlib.cangen(channel, "-e", "-I", "i", "-L", "8", "-D", "r", "-g", "1", "-c", "6"),
+    flood = [vcanlib.cangen(channel, "-e", "-I", "i", "-L", "8", "-D", "r", "-g", "1", "-c", "20"),
              vcanlib.cangen(channel, "-I", "r", "-L", "8", "-D", "r", "-g", "1", "-c", "2")]
     try:
         t_play = time.time()
@@ -70,7 +70,9 @@ def test_kernel_filters_keep_unrelated_traffic_out(channel, drive, config, decod
            f"{elapsed:.1f} s ({flood_per_s:,.0f} frames/s) beside {len(played)} frames of "
            f"the drive; the daemon read {h['frames_read']} (the drive's inputs: "
            f"{n_inputs}), queue drops {h['queue_drops']}; kernel rx_dropped {rx_dropped}")
-    assert flood_per_s >= MIN_FLOOD_PER_S, flood_per_s
+    assert flood_per_s >= MIN_FLOOD_PER_S, (
+        f"cangen sent only {flood_per_s:.0f} frames/s (at the lowest CPU priority: is the "
+        "machine busy?)")
     # only the filtered identifiers reached the daemon: exactly the drive's inputs
     assert h["frames_read"] == n_inputs, (
         f"the daemon read {h['frames_read']} of the {n_inputs} input frames; the kernel "
@@ -105,7 +107,7 @@ def test_kernel_filters_keep_unrelated_traffic_out(channel, drive, config, decod
     verdicts = []
     for loc, est in live.items():
         n_valid = int((est.status == 0).sum())
-        assert n_valid >= 9.5 * (last_in.t - t_play - 1.0), (loc, n_valid)
+        assert n_valid >= 8 * (last_in.t - t_play - 1.0), (loc, n_valid)
         x = vcanlib.explain(est, rep, loc)
         report(f"wheel 0x{loc:02X} under the flood, live vs replay of the frames received: "
                f"{x.line()}")

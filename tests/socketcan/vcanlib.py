@@ -676,16 +676,14 @@ def truth_verdict(label: str, live: Estimates, replayed: Estimates, from_log: Es
     report(f"{label} replay of the frames received vs truth: max pressure error "
            f"{100 * p_rec:.3f} %, mean radius error {100 * r_rec:.4f} %; replay of the log: "
            f"{100 * p_log:.3f} %, {100 * r_log:.4f} %")
-    why = (f"{label}: max pressure error {100 * p_err:.3f} % (limit 1 %), mean radius error "
-           f"{100 * r_err:.4f} % (limit 0.1 %)")
-    # the live errors are those of a replay of what the daemon received (the same
-    # trajectory, sampled at slightly different instants), and the log's timing has none
-    return "fail", why
+    return "fail", (f"{label}: max pressure error {100 * p_err:.3f} % (limit 1 %), mean "
+                    f"radius error {100 * r_err:.4f} % (limit 0.1 %)")
 
 
 #: live vs a replay of the log, estimate by estimate in the steady state: pressure [kPa],
-#: radius [m]. Measured without the estimator's jitter bug: up to 0.6 kPa and 0.1 mm; the
-#: bounds leave room for the sampling instants (one frame's change) and the warm-up.
+#: radius [m]. Measured: up to 1.1 kPa and 0.2 mm (before the EKF's jump detector was fixed,
+#: up to 12 kPa where canplayer's late frames made it trigger); the bounds leave room for the
+#: sampling instants (one frame's change) and the warm-up.
 P_LOG_KPA, R_LOG_M = 2.5, 3e-4
 
 
