@@ -126,5 +126,9 @@ def test_ten_minutes_at_nominal_pressure_never_warns():
     levels = [d["TirePressureThresholdDetection"] for _, name, d in received
               if name == "TIRE1"]
     assert len(levels) >= 2 * 59
-    assert set(levels) <= {2, 7}  # no warning (7 only before the first estimate)
-    assert levels[-1] == 2
+    # no warning: 7 (not available) only before the first estimate, after the inputs end,
+    # and where this process, sending at SPEED times real time, stalled for longer than
+    # the stale time on a loaded machine (the daemon's clock runs on in real time)
+    assert set(levels) <= {2, 7}
+    # every 10 s per wheel over 600 s, each "no warning" but for those moments
+    assert levels.count(2) >= 2 * 55, levels

@@ -203,3 +203,72 @@ def test_duplicates_and_bursts_are_dropped_and_counted(paper_scenario, config):
     est_clean = [f.data for f in out_clean if f.kind == "estimate" and f.t_s < 2.5]
     est_noisy = [f.data for f in out_noisy if f.kind == "estimate" and f.t_s < 2.5]
     assert est_clean == est_noisy
+
+
+def _foreign_hrw(frames, sa: int, seed: int = 1):
+    """The frames with a random HRW payload from source address ``sa`` after every HRW frame
+    of the usual sender (a second ECU, or a faulty node, sending the same PGN)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for t, arb, data in frames:
+        out.append((t, arb, data))
+        if arb >> 8 & 0xFFFF == 0xFE6E:
+            out.append((t + 0.001, arb & ~0xFF | sa, bytes(rng.integers(0, 256, 8,
+                                                                         dtype=np.uint8))))
+    return out
+
+
+def _pressures(out):
+    return np.array([_decode(f)[1]["TirePressure"] for f in out if f.kind == "estimate"])
+
+
+def test_a_second_sender_of_an_input_pgn_is_not_mixed_in(paper_scenario, config):
+    sc = short(paper_scenario, duration_s=30.0, period_s=0.02)
+    frames = frames_from_sim(simulate(sc))
+    clean = Engine(config)
+    p_clean = _pressures(_replay(clean, frames))
+    eng = Engine(config)
+    p_mixed = _pressures(_replay(eng, _foreign_hrw(frames, 0x42)))
+    n_hrw = sum(1 for _, arb, _ in frames if arb >> 8 & 0xFFFF == 0xFE6E)
+    assert eng.stats.rejected["FOREIGN_SOURCE"] == n_hrw
+    assert eng.stats.sender_changes == 0 and eng.stats.resets == 0
+    # every frame counted once: used, ignored, or rejected for one reason
+    st = eng.stats
+    assert st.decoded + st.ignored + sum(st.rejected.values()) == st.frames
+    np.testing.assert_array_equal(p_mixed, p_clean)
+
+
+def test_a_silent_sender_is_replaced_unless_pinned(paper_scenario, config):
+    sc = short(paper_scenario, duration_s=30.0, period_s=0.02)
+    frames = frames_from_sim(simulate(sc))
+    # the brake controller's HRW moves from 0x0B to 0x0C at 15 s (an ECU replaced, or its
+    # address claimed anew): after the stale time the engine follows it
+    moved = [(t, arb & ~0xFF | 0x0C if t >= 15.0 and arb >> 8 & 0xFFFF == 0xFE6E else arb,
+              data) for t, arb, data in frames]
+    eng = Engine(config)
+    out = _replay(eng, moved)
+    assert eng.stats.sender_changes == 1
+    stale_s = 10 * 0.02  # stale_multiple times HRW's cycle time
+    assert eng.stats.rejected["FOREIGN_SOURCE"] <= stale_s / 0.02 + 1
+    late = [f for f in out if f.kind == "estimate" and f.t_s > 20.0]
+    assert late and all(_decode(f)[1]["EstimatorStatus"] == 0 for f in late)
+    # pinned to 0x0B, the frames of 0x0C are never used
+    pinned = Engine(dataclasses.replace(config, input_sources={"HRW": 0x0B}))
+    out = _replay(pinned, moved)
+    assert pinned.stats.sender_changes == 0
+    assert pinned.stats.rejected["FOREIGN_SOURCE"] == sum(
+        1 for t, arb, _ in moved if arb & 0xFF == 0x0C)
+    late = [f for f in out if f.kind == "estimate" and f.t_s > 20.0]
+    assert late and all(_decode(f)[1]["EstimatorStatus"] != 0 for f in late)
+
+
+def test_input_sources_are_checked(tmp_path):
+    from tirevs.config import ConfigError
+    for value, match in (("{HRX: 11}", "unknown message 'HRX'"),
+                         ("{HRW: 300}", "HRW: expected a source address 0-253")):
+        bad = tmp_path / "bad.yaml"
+        bad.write_text(CONFIG.read_text().replace("truck: paper-truck.yaml",
+                                                  f"truck: {ROOT / 'configs' / 'paper-truck.yaml'}")
+                       + f"\ninput_sources: {value}\n")
+        with pytest.raises(ConfigError, match=match):
+            load_service_config(bad)

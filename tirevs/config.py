@@ -158,6 +158,8 @@ WHEEL_SPEED_SIGNALS = (
 )
 SPEED_REFERENCE_SIGNALS = ("CCVS1.vehicle_speed_mps", "VDS.gnss_speed_mps",
                            "EBC2.front_axle_mps")
+#: the input messages whose sender a config may pin (``input_sources``)
+INPUT_MESSAGES = ("HRW", "EBC2", "CCVS1", "VDS", "EEC1", "ETC2")
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -377,6 +379,12 @@ class ServiceConfig:
     ``truck`` names the model-parameter file the estimators assume (relative to the config
     file); ``speed_reference`` the vehicle-speed signal (one of
     ``SPEED_REFERENCE_SIGNALS``).
+
+    ``input_sources`` pins the source address of input messages by name (one of
+    ``INPUT_MESSAGES``, e.g. ``{HRW: 0x0B, CCVS1: 0x00}``): frames of such a message from any
+    other sender are dropped (counted as FOREIGN_SOURCE). A message not pinned follows the
+    first sender heard, and another sender only once that one has fallen silent for the
+    message's stale time (J1939 lets several ECUs send one PGN; their values differ).
     """
 
     bus: BusConfig = BusConfig()
@@ -389,9 +397,17 @@ class ServiceConfig:
     output: OutputConfig = OutputConfig()
     warning: WarningConfig = WarningConfig()
     service: ServiceSettings = ServiceSettings()
+    input_sources: dict = dataclasses.field(default_factory=dict)
     source: str = ""
 
     def __post_init__(self) -> None:
+        for name, sa in self.input_sources.items():
+            if name not in INPUT_MESSAGES:
+                raise ValueError(f"input_sources: unknown message {name!r} (known: "
+                                 f"{', '.join(INPUT_MESSAGES)})")
+            if isinstance(sa, bool) or not isinstance(sa, int) or not 0 <= sa <= 253:
+                raise ValueError(f"input_sources: {name}: expected a source address 0-253, "
+                                 f"got {sa!r}")
         if self.speed_reference not in SPEED_REFERENCE_SIGNALS:
             raise ValueError("speed_reference must be one of "
                              + ", ".join(SPEED_REFERENCE_SIGNALS))

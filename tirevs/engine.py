@@ -50,8 +50,16 @@ BURST_FRACTION = 0.2
 TIME_BACK_TOLERANCE_S = 0.5
 #: inputs that resume after a longer silence restart the estimators (no integration over it)
 GAP_RESEED_S = 5.0
+#: a frame off the bus clock (a step back or a jump forward) is held as an outlier until a
+#: second one agrees with it to within this [s]; then the clock follows (see Engine._admit)
+JUMP_AGREE_S = GAP_RESEED_S
+#: an outlier no later frame agreed with is forgotten after this much bus time [s]
+JUMP_FORGET_S = 1.0
+#: at most one log line per input message and this much bus time when its sender changes
+SENDER_LOG_PERIOD_S = 60.0
 PGN_HRW, PGN_EBC2, PGN_CCVS1, PGN_VDS, PGN_EEC1, PGN_ETC2 = 65134, 65215, 65265, 65256, 61444, 61445
-_PGN_OF = {"HRW": PGN_HRW, "EBC2": PGN_EBC2, "CCVS1": PGN_CCVS1, "VDS": PGN_VDS}
+_PGN_OF = {"HRW": PGN_HRW, "EBC2": PGN_EBC2, "CCVS1": PGN_CCVS1, "VDS": PGN_VDS,
+           "EEC1": PGN_EEC1, "ETC2": PGN_ETC2}
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,6 +106,7 @@ class EngineStats:
     rate_limited: int = 0
     claim_frames: int = 0
     time_jumps: int = 0
+    sender_changes: int = 0
 
     def as_dict(self) -> dict:
         return {"frames": self.frames, "decoded": self.decoded, "ignored": self.ignored,
@@ -107,7 +116,8 @@ class EngineStats:
                 "tire_sent": self.tire_sent, "warnings_raised": self.warnings_raised,
                 "warnings_cleared": self.warnings_cleared, "resets": self.resets,
                 "out_of_order": self.out_of_order, "rate_limited": self.rate_limited,
-                "claim_frames": self.claim_frames, "time_jumps": self.time_jumps}
+                "claim_frames": self.claim_frames, "time_jumps": self.time_jumps,
+                "sender_changes": self.sender_changes}
 
 
 def quality_from_sd(sd_bar: float) -> int:
@@ -169,6 +179,13 @@ class Engine:
         self._min_interval_s = {pgn: BURST_FRACTION * cycle.get(pgn, DEFAULT_PERIOD_S)
                                 for pgn in self._stale_s}
         self._last_rx: dict[int, tuple[float, bytes]] = {}
+        #: per input PGN, the identifier of the sender followed (see _admit), and the
+        #: source addresses the config pins
+        self._sender: dict[int, int] = {}
+        self._pinned = {_PGN_OF[name]: sa for name, sa in config.input_sources.items()}
+        self._sender_logged: dict[int, float] = {}
+        #: a frame off the bus clock, held until another agrees: (its time, bus time then)
+        self._outlier: tuple[float, float] | None = None
         ref_msg, ref_field = config.speed_reference.split(".")
         self._v_pgn = _PGN_OF[ref_msg]
         self._v_field = ref_field
@@ -239,8 +256,8 @@ class Engine:
         if fast is not None and is_extended and not (is_error or is_remote or is_fd
                                                      or len(data) < fast[0]):
             # the common inputs, decoded straight into the estimators' measurements
-            st.decoded += 1
             if self._admit(arbitration_id, data, t_s, fast[1]):
+                st.decoded += 1
                 fast[2](int.from_bytes(data, "little"), t_s)
             return
         if key not in self._input_keys and not is_error:
@@ -259,12 +276,12 @@ class Engine:
         if isinstance(rec, Rejected):
             st.rejected[rec.reason.name] += 1
             return
-        st.decoded += 1
-        if rec.na_mask or rec.error_mask:
-            st.na_values += bin(rec.na_mask | rec.error_mask).count("1")
         pgn = rec.pgn
         if not self._admit(arbitration_id, data, t_s, pgn):
             return
+        st.decoded += 1
+        if rec.na_mask or rec.error_mask:
+            st.na_values += bin(rec.na_mask | rec.error_mask).count("1")
         if pgn == self._v_pgn:
             v = getattr(rec, self._v_field)
             if v == v:
@@ -303,30 +320,79 @@ class Engine:
                 self._t_gear = t_s
 
     def _admit(self, arbitration_id: int, data: bytes, t_s: float, pgn: int) -> bool:
-        """Time checks of a decoded input frame: False if it is to be dropped (counted)."""
+        """Checks of a decoded input frame before it is used: False if it is dropped (and
+        counted under ``stats.rejected``).
+
+        * BAD_TIMESTAMP: a time stamp that is not finite.
+        * FOREIGN_SOURCE: J1939 lets several ECUs send one PGN (and a faulty or hostile node
+          can send any), so each input PGN follows one sender: the first heard, or the one
+          ``input_sources`` pins. Another sender's frames are dropped while that one is live;
+          once it has been silent for the message's stale time, the next sender is followed
+          (counted in ``sender_changes``, logged).
+        * TIME_OUTLIER: a frame more than TIME_BACK_TOLERANCE_S before the bus clock or
+          GAP_RESEED_S after it. One such frame alone is a stray stamp and is dropped; when a
+          second agrees with it (within JUMP_AGREE_S), the clock stepped or the inputs
+          resumed after a gap: the estimators restart there (``time_jumps``) and that frame
+          is used. Frames stamped slightly back are used as ``out_of_order`` (the estimators
+          skip samples older than their time).
+        * DUPLICATE / BURST: a sender repeats a message far faster than its period only when
+          something is wrong (a bridged duplicate, a babbling node, a fuzzer): such frames
+          would count one measurement many times.
+        """
         st = self.stats
         if not t_s - t_s == 0.0:  # nan or infinite
             st.rejected["BAD_TIMESTAMP"] += 1
             return False
+        sender = self._sender.get(pgn)
+        if sender != arbitration_id and not self._follow(arbitration_id, t_s, pgn, sender):
+            st.rejected["FOREIGN_SOURCE"] += 1
+            return False
         last = self._last_t
-        if t_s < last:
-            if t_s < last - TIME_BACK_TOLERANCE_S:
-                self._time_jump(t_s)
-            else:
-                st.out_of_order += 1  # the estimators ignore samples older than their time
-        elif t_s > last + GAP_RESEED_S and last > -math.inf:
+        if t_s > last + GAP_RESEED_S and last > -math.inf or t_s < last - TIME_BACK_TOLERANCE_S:
+            held = self._outlier
+            if held is None or abs(t_s - held[0]) > JUMP_AGREE_S:
+                self._outlier = (t_s, last)
+                st.rejected["TIME_OUTLIER"] += 1
+                return False
             self._time_jump(t_s)
+            self._sender[pgn] = arbitration_id
+        elif t_s < last:
+            st.out_of_order += 1
         else:
             self._last_t = t_s
-        # a sender repeats a message far faster than its period only when something is
-        # wrong (a bridged duplicate, a babbling node, a fuzzer): such frames would count
-        # the same measurement many times, so they are dropped and counted
+            if self._outlier is not None and t_s > self._outlier[1] + JUMP_FORGET_S:
+                self._outlier = None
         prev = self._last_rx.get(arbitration_id)
         if prev is not None and 0.0 <= t_s - prev[0] < self._min_interval_s[pgn]:
             st.rejected["DUPLICATE" if t_s - prev[0] < 1e-3 and prev[1] == data
                         else "BURST"] += 1
             return False
         self._last_rx[arbitration_id] = (t_s, data)
+        return True
+
+    def _follow(self, arbitration_id: int, t_s: float, pgn: int, sender: int | None) -> bool:
+        """Whether a frame of input ``pgn`` from another identifier than the sender followed
+        may be used (and then its sender is followed from now on)."""
+        sa = arbitration_id & 0xFF
+        pinned = self._pinned.get(pgn)
+        if pinned is not None and pinned != sa:
+            return False
+        if sender is not None:
+            if sender & 0xFF != sa:
+                prev = self._last_rx.get(sender)
+                if prev is not None and prev[0] - TIME_BACK_TOLERANCE_S <= t_s \
+                        < prev[0] + self._stale_s[pgn]:
+                    return False  # the usual sender is live
+                st = self.stats
+                st.sender_changes += 1
+                if t_s >= self._sender_logged.get(pgn, -math.inf) + SENDER_LOG_PERIOD_S \
+                        or t_s < self._sender_logged[pgn]:
+                    self._sender_logged[pgn] = t_s
+                    log.info("PGN %d: following source address 0x%02X from %.3f s (0x%02X "
+                             "silent; %d sender changes so far)", pgn, sa, t_s,
+                             sender & 0xFF, st.sender_changes)
+            # else: the same sender with another priority
+        self._sender[pgn] = arbitration_id
         return True
 
     def _fast_paths(self) -> dict:
@@ -439,6 +505,8 @@ class Engine:
         self._t_v = self._t_torque = -math.inf
         self._v = self._torque_pct = NAN
         self._last_rx.clear()
+        self._sender.clear()
+        self._outlier = None
         if math.isfinite(self._t_gear):
             self._t_gear = -math.inf
         self._last_t = t_s

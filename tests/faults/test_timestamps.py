@@ -15,8 +15,10 @@ def test_stray_time_stamps_are_counted_and_survived():
     assert not out.crashed and out.bad_published == 0 and out.nonfinite_state == 0
     assert h["rejected_by_reason"].get("BAD_TIMESTAMP") == 60  # nan, +inf, -inf: 20 each
     assert h["out_of_order"] > 0
-    # the +1e6 s frame and the clean frame after it, the -1000 s frame and the one after
-    assert h["time_jumps"] == 4
+    # the +1e6 s frame and the -1000 s frame: each a stray no other frame agrees with,
+    # dropped, and the estimators run on (no restart)
+    assert h["rejected_by_reason"].get("TIME_OUTLIER") == 2
+    assert h["time_jumps"] == 0 and h["resets"] == 0
 
 
 def test_stray_time_stamps_lose_no_estimate():
