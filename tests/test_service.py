@@ -286,7 +286,8 @@ def test_steady_drive_publishes_estimates_at_10_hz_and_tire1(channel, truck, ser
     est_id = OUT_DB.get_message_by_name("TIREVS_EST").frame_id & 0x1FFFFFFF
     h = svc.health()
     assert h["state"] == "stopped" and h["failure"] is None
-    assert h["frames_read"] == h["frames"] == h["decoded"] > 100
+    assert h["frames_read"] == h["frames"] == h["decoded"] + h["rejected"]
+    assert h["decoded"] > 100
     # python-can's cyclic sender may repeat a frame at once when its thread starts late: the
     # engine drops such repeats as DUPLICATE/BURST (tests/test_engine.py); nothing else
     assert _faults(h) == h["ignored"] == h["queue_drops"] == 0
@@ -311,7 +312,10 @@ def test_unrelated_ids_are_filtered_on_the_bus_the_service_opens(channel, truck,
     # frames arrive in order: once the six inputs are through, so is everything before
     assert wait_for(svc, lambda h: h["frames"] >= 6)
     h = svc.health()
-    assert h["frames_read"] == h["frames"] == h["decoded"] == 6
+    assert h["frames_read"] == h["frames"] == 6
+    # used, or dropped as repeats (the five HRW frames come at once), never ignored
+    assert h["decoded"] + h["rejected"] == 6 and h["decoded"] >= 2
+    assert set(h["rejected_by_reason"]) <= set(REPEATS)
     assert h["ignored"] == 0
 
 
@@ -328,7 +332,7 @@ def test_unrelated_ids_are_ignored_on_a_bus_without_filters(channel, truck, serv
         for _ in range(5):
             truck.bus.send(hrw())
         truck.bus.send(input_message("CCVS1", WheelBasedVehicleSpeed=50.0))
-        assert wait_for(svc, lambda h: h["decoded"] >= 6)
+        assert wait_for(svc, lambda h: h["decoded"] + h["rejected"] >= 7)
         h = svc.health()
         assert h["ignored"] == len(UNRELATED) * 5
         assert {k: v for k, v in h["rejected_by_reason"].items()
