@@ -20,13 +20,15 @@ from __future__ import annotations
 import logging
 import math
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
-from tirevs.checkpoint import WheelCheckpoint, fingerprint
-from tirevs.codec import PGN_ID_MASK, Codec, Eec1Frame, Etc2Frame, Rejected
-from tirevs.config import ServiceConfig, WheelConfig
 import numpy as np
+
+from tirevs import ingest as K
+from tirevs.checkpoint import WheelCheckpoint, fingerprint
+from tirevs.codec import PGN_ID_MASK, Codec, Eec1Frame, Etc2Frame, HrwFrame, Rejected
+from tirevs.config import ServiceConfig, WheelConfig
 
 from tirevs.datatypes import NAN, Estimate, Sample
 from tirevs.j1939 import (PGN_ADDRESS_CLAIMED, PGN_REQUEST, AddressClaimer, TokenBucket)
@@ -60,6 +62,7 @@ SENDER_LOG_PERIOD_S = 60.0
 PGN_HRW, PGN_EBC2, PGN_CCVS1, PGN_VDS, PGN_EEC1, PGN_ETC2 = 65134, 65215, 65265, 65256, 61444, 61445
 _PGN_OF = {"HRW": PGN_HRW, "EBC2": PGN_EBC2, "CCVS1": PGN_CCVS1, "VDS": PGN_VDS,
            "EEC1": PGN_EEC1, "ETC2": PGN_ETC2}
+_NAME_OF = {pgn: name for name, pgn in _PGN_OF.items()}
 
 
 @dataclass(frozen=True, slots=True)
@@ -87,37 +90,72 @@ class WheelReport:
     quality: int
 
 
-@dataclass
 class EngineStats:
-    """Counters of the per-frame path (for the health line and the replay summary)."""
+    """Counters of the per-frame path (for the health line and the replay summary).
 
-    frames: int = 0
-    decoded: int = 0
-    ignored: int = 0
-    rejected: Counter = field(default_factory=Counter)
-    na_values: int = 0
-    samples: int = 0
-    estimates_sent: int = 0
-    tire_sent: int = 0
-    warnings_raised: int = 0
-    warnings_cleared: int = 0
-    resets: int = 0
-    out_of_order: int = 0
-    rate_limited: int = 0
-    claim_frames: int = 0
-    time_jumps: int = 0
-    sender_changes: int = 0
+    The counters of the compiled path (frames, decoded, na_values, samples, out_of_order,
+    sender_changes and the rejections it makes) live in the engine's counter array; the
+    attributes read and write it."""
+
+    _ARRAY = {"frames": K.N_FRAMES, "decoded": K.N_DECODED, "na_values": K.N_NA,
+              "samples": K.N_SAMPLES, "out_of_order": K.N_OUT_OF_ORDER,
+              "sender_changes": K.N_SENDER_CHANGES}
+    _REJECT_INDEX = {name: i for i, name in K.REJECTED.items()}
+
+    def __init__(self, counters: np.ndarray | None = None) -> None:
+        self._cnt = counters if counters is not None else np.zeros(K.N_CNT, dtype=np.int64)
+        self._rejected_other: Counter = Counter()  # reasons only Python gives (the codec's)
+        self.ignored = 0
+        self.estimates_sent = 0
+        self.tire_sent = 0
+        self.warnings_raised = 0
+        self.warnings_cleared = 0
+        self.resets = 0
+        self.rate_limited = 0
+        self.claim_frames = 0
+        self.time_jumps = 0
+
+    def reject(self, reason: str) -> None:
+        """Count a frame dropped for ``reason``."""
+        i = self._REJECT_INDEX.get(reason)
+        if i is None:
+            self._rejected_other[reason] += 1
+        else:
+            self._cnt[i] += 1
+
+    @property
+    def rejected(self) -> Counter:
+        """Dropped frames by reason (a copy)."""
+        out = Counter(self._rejected_other)
+        for i, name in K.REJECTED.items():
+            if self._cnt[i]:
+                out[name] = int(self._cnt[i])
+        return out
 
     def as_dict(self) -> dict:
+        rejected = self.rejected
         return {"frames": self.frames, "decoded": self.decoded, "ignored": self.ignored,
-                "rejected": sum(self.rejected.values()),
-                "rejected_by_reason": dict(self.rejected), "na_values": self.na_values,
+                "rejected": sum(rejected.values()),
+                "rejected_by_reason": dict(rejected), "na_values": self.na_values,
                 "samples": self.samples, "estimates_sent": self.estimates_sent,
                 "tire_sent": self.tire_sent, "warnings_raised": self.warnings_raised,
                 "warnings_cleared": self.warnings_cleared, "resets": self.resets,
                 "out_of_order": self.out_of_order, "rate_limited": self.rate_limited,
                 "claim_frames": self.claim_frames, "time_jumps": self.time_jumps,
                 "sender_changes": self.sender_changes}
+
+
+def _counter(index: int) -> property:
+    def get(self: EngineStats) -> int:
+        return int(self._cnt[index])
+
+    def set_(self: EngineStats, value: int) -> None:
+        self._cnt[index] = value
+    return property(get, set_)
+
+
+for _name, _index in EngineStats._ARRAY.items():
+    setattr(EngineStats, _name, _counter(_index))
 
 
 def quality_from_sd(sd_bar: float) -> int:
@@ -133,15 +171,14 @@ def quality_from_sd(sd_bar: float) -> int:
 class _Wheel:
     """Input state, estimator and warning of one monitored wheel."""
 
-    __slots__ = ("cfg", "est", "monitor", "omega", "t_omega", "started", "counter",
-                 "diverged_at", "next_tire", "published_valid", "resume", "index")
+    __slots__ = ("cfg", "est", "monitor", "ws", "started", "counter", "diverged_at",
+                 "next_tire", "published_valid", "resume", "index")
 
     def __init__(self, cfg: WheelConfig, est: Estimator, monitor: UnderInflationMonitor):
         self.cfg = cfg
         self.est = est
         self.monitor = monitor
-        self.omega = NAN
-        self.t_omega = -math.inf
+        self.ws = np.array([NAN, -math.inf])  # omega, its time (rebound by the engine)
         self.started = False
         self.counter = 0
         self.diverged_at = -math.inf
@@ -149,6 +186,33 @@ class _Wheel:
         self.published_valid = False
         self.resume: WheelCheckpoint | None = None
         self.index = 0
+
+
+    @property
+    def omega(self) -> float:
+        return float(self.ws[0])
+
+    @omega.setter
+    def omega(self, value: float) -> None:
+        self.ws[0] = value
+
+    @property
+    def t_omega(self) -> float:
+        return float(self.ws[1])
+
+    @t_omega.setter
+    def t_omega(self, value: float) -> None:
+        self.ws[1] = value
+
+
+def _state_property(index: int) -> property:
+    """An engine attribute kept in the compiled path's clock array."""
+    def get(self: "Engine") -> float:
+        return float(self._clk[index])
+
+    def set_(self: "Engine", value: float) -> None:
+        self._clk[index] = value
+    return property(get, set_)
 
 
 class Engine:
@@ -170,31 +234,14 @@ class Engine:
         self.codec = codec or Codec.from_files([config.resolve(p) for p in config.dbc.inputs],
                                                [config.resolve(p) for p in config.dbc.outputs])
         self.params = config.truck_params()
-        self.stats = EngineStats()
         self.on_warning = on_warning
         cycle = self.codec.input_cycle_time_s
         mult = config.service.stale_multiple
         self._stale_s = {pgn: mult * cycle.get(pgn, DEFAULT_PERIOD_S) for pgn in
                          (PGN_HRW, PGN_EBC2, PGN_CCVS1, PGN_VDS, PGN_EEC1, PGN_ETC2)}
-        self._min_interval_s = {pgn: BURST_FRACTION * cycle.get(pgn, DEFAULT_PERIOD_S)
-                                for pgn in self._stale_s}
-        self._last_rx: dict[int, tuple[float, bytes]] = {}
-        #: per input PGN, the identifier of the sender followed (see _admit), and the
-        #: source addresses the config pins
-        self._sender: dict[int, int] = {}
-        self._pinned = {_PGN_OF[name]: sa for name, sa in config.input_sources.items()}
-        self._sender_logged: dict[int, float] = {}
-        #: a frame off the bus clock, held until another agrees: (its time, bus time then)
-        self._outlier: tuple[float, float] | None = None
         ref_msg, ref_field = config.speed_reference.split(".")
         self._v_pgn = _PGN_OF[ref_msg]
         self._v_field = ref_field
-        self._v = NAN
-        self._t_v = -math.inf
-        self._gear = config.torque.gear_ratio if config.torque.gear_ratio else NAN
-        self._t_gear = math.inf if config.torque.gear_ratio else -math.inf
-        self._torque_pct = NAN
-        self._t_torque = -math.inf
         self._k_torque = config.torque.pct_to_wheel_nm_per_ratio
         self._wheels: list[_Wheel] = []
         p_nom_kpa = self.params.nominal_pressure_bar * 100.0
@@ -205,34 +252,25 @@ class Engine:
             mon = UnderInflationMonitor(config.warning, ref,
                                         config.estimator.ambient_temperature_degc)
             self._wheels.append(_Wheel(w, est, mon))
-        # every wheel's estimator state is a row of one array, stepped by one compiled call
-        # per frame (the wheels share the truck, the estimator and its gains)
-        first = self._wheels[0].est
-        self._states = np.zeros((len(self._wheels), first.n_state))
-        for i, wh in enumerate(self._wheels):
-            wh.index = i
-            wh.est.bind(self._states[i])
-        self._many = first.kernel_many()
-        self._prm, self._gains = first.kernel()[2:]
-        self._m = np.full((3, len(self._wheels)), NAN)
-        self._mv, self._mw, self._mu = self._m[0], self._m[1], self._m[2]
-        self._active = np.zeros(len(self._wheels), dtype=np.bool_)
-        self._waiting: list[_Wheel] = list(self._wheels)  # not started yet (or again)
-        self._apply = self._make_apply()
         # routing: which wheels a wheel-speed message feeds, and from which field
         self._speed_routes: dict[int, list[tuple[_Wheel, str]]] = {}
         for wh in self._wheels:
             msg, fld = wh.cfg.speed_signal.split(".")
             self._speed_routes.setdefault(_PGN_OF[msg], []).append((wh, fld))
         self._input_keys = frozenset(pgn << 8 for pgn in self.codec.input_pgns)
-        self._fast = self._fast_paths()
+        self._init_compiled(config, cycle)
+        self.stats = EngineStats(self._cnt)
+        self._sender_changes_logged = 0
+        self._sender_logged_at = -math.inf
+        self._waiting: list[_Wheel] = list(self._wheels)  # not started yet (or again)
+        self._clk[K.C_WAITING] = len(self._waiting)
+        self._apply = self._make_apply()
         self._next_est = -math.inf
         #: bus time from which :meth:`poll` may have frames to send: a poll in the second
         #: before it returns [] at once, and a caller may skip it
         self.next_poll_s = -math.inf
         self._last_reports: tuple[float, list[WheelReport]] = (-math.inf, [])
         self._est_period = 1.0 / config.output.estimate_rate_hz
-        self._last_t = -math.inf
         out = config.output
         self._out_kw = {"source_address": out.source_address, "priority": out.priority}
         self.claimer = AddressClaimer(out.name, out.source_address) if out.address_claim \
@@ -244,22 +282,183 @@ class Engine:
         rate = out.max_frames_per_s or 2.0 * per_s + 2.0 * n
         self._bucket = TokenBucket(rate, burst=max(4.0 * n, rate * 0.5))
 
+    def _init_compiled(self, config: ServiceConfig, cycle: dict[int, float]) -> None:
+        """The arrays of the compiled per-frame path (tirevs.ingest): estimator states, input
+        state, one slot per input PGN with its field table, the wheel-speed routes."""
+        first = self._wheels[0].est
+        n = len(self._wheels)
+        # every wheel's estimator state is a row of one array, stepped by one compiled call
+        # per frame (the wheels share the truck, the estimator and its gains)
+        self._states = np.zeros((n, first.n_state))
+        self._ws = np.zeros((n, 2))
+        for i, wh in enumerate(self._wheels):
+            wh.index = i
+            wh.est.bind(self._states[i])
+            wh.ws = self._ws[i]
+            wh.ws[:] = (NAN, -math.inf)
+        step, _, self._prm, self._gains = first.kernel()
+        if step not in K.KIND_OF_STEP:
+            raise ValueError(f"estimator {config.estimator.name!r} has no compiled path")
+        self._kind = K.KIND_OF_STEP[step]
+        self._m = np.full((3, n), NAN)
+        self._active = np.zeros(n, dtype=np.bool_)
+        pgns = sorted(self.codec.input_pgns)
+        self._slot = {pgn: k for k, pgn in enumerate(pgns)}
+        self._clk, self._si, self._sf, self._sp, self._cnt = K.new_state(len(pgns))
+        clk = self._clk
+        gear = config.torque.gear_ratio
+        clk[K.C_GEAR] = gear if gear else NAN
+        clk[K.C_T_GEAR] = math.inf if gear else -math.inf
+        clk[K.C_K_TORQUE] = self._k_torque
+        clk[K.C_TOL_BACK] = TIME_BACK_TOLERANCE_S
+        clk[K.C_GAP] = GAP_RESEED_S
+        clk[K.C_AGREE] = JUMP_AGREE_S
+        clk[K.C_FORGET] = JUMP_FORGET_S
+        clk[K.C_POLL_BACK] = POLL_CLOCK_BACK_S
+        tables = {pgn: self.codec.field_table(pgn) for pgn in pgns}
+        n_f = max(len(f) for _, f in tables.values())
+        self._fi = np.zeros((len(pgns), n_f, 3), dtype=np.int64)
+        self._ff = np.zeros((len(pgns), n_f, 2))
+        pinned = {_PGN_OF[name]: sa for name, sa in config.input_sources.items()}
+        routed = set(self._speed_routes) | {self._v_pgn}
+        for pgn, k in self._slot.items():
+            length, fields = tables[pgn]
+            si, sf = self._si[k], self._sf[k]
+            si[K.I_KEY] = pgn << 8
+            si[K.I_LEN] = length
+            si[K.I_PIN] = pinned.get(pgn, -1)
+            si[K.I_NFIELDS] = len(fields)
+            si[K.I_AUX] = 2 if pgn == PGN_EEC1 and len(fields) > 2 else -1
+            sf[K.F_STALE] = self._stale_s.get(pgn, config.service.stale_multiple
+                                              * cycle.get(pgn, DEFAULT_PERIOD_S))
+            sf[K.F_MIN_INTERVAL] = BURST_FRACTION * cycle.get(pgn, DEFAULT_PERIOD_S)
+            for f, (shift, mask, vmax, _, scale, offset) in enumerate(fields):
+                self._fi[k, f] = (shift, mask, vmax)
+                self._ff[k, f] = (scale, offset)
+            if pgn == PGN_HRW and pgn in self._speed_routes and pgn != self._v_pgn:
+                role = K.ROLE_WHEELS
+            elif pgn == self._v_pgn and pgn in (PGN_CCVS1, PGN_VDS) \
+                    and pgn not in self._speed_routes:
+                role = K.ROLE_SPEED
+            elif pgn == PGN_EEC1:
+                role = K.ROLE_TORQUE
+            elif pgn == PGN_ETC2:
+                role = K.ROLE_GEAR
+            elif pgn in routed:
+                role = K.ROLE_PYTHON  # EBC2's relative speeds: the codec's record
+            else:
+                role = K.ROLE_OTHER
+            si[K.I_ROLE] = role
+        self._wr = np.full((n, 2), -1, dtype=np.int64)
+        self._wf = np.array([wh.cfg.brake_radius_m for wh in self._wheels])
+        for wh, fld in self._speed_routes.get(PGN_HRW, []):
+            self._wr[wh.index] = (self._slot[PGN_HRW], HrwFrame.VALUE_FIELDS.index(fld))
+        # one frame for the daemon's calls
+        self._one_t = np.zeros(1)
+        self._one_arb = np.zeros(1, dtype=np.uint32)
+        self._one_len = np.zeros(1, dtype=np.uint8)
+        self._one_pay = np.zeros(1, dtype=np.uint64)
+
+    _v = _state_property(K.C_V)
+    _t_v = _state_property(K.C_T_V)
+    _torque_pct = _state_property(K.C_PCT)
+    _t_torque = _state_property(K.C_T_PCT)
+    _gear = _state_property(K.C_GEAR)
+    _t_gear = _state_property(K.C_T_GEAR)
+    _last_t = _state_property(K.C_LAST_T)
+
     # ------------------------------------------------------------------ inputs
     def on_frame(self, arbitration_id: int, data: bytes, t_s: float,
                  is_extended: bool = True, is_remote: bool = False, is_error: bool = False,
                  is_fd: bool = False) -> None:
         """Decode one received frame and update the estimators it concerns."""
+        if is_extended and not (is_error or is_remote or is_fd) and len(data) <= 8:
+            self._one_t[0] = t_s
+            self._one_arb[0] = arbitration_id
+            self._one_len[0] = len(data)
+            self._one_pay[0] = int.from_bytes(data, "little")
+            self.ingest(self._one_t, self._one_arb, self._one_len, self._one_pay)
+        else:
+            self._python_frame(arbitration_id, data, t_s, is_extended, is_remote, is_error,
+                               is_fd)
+
+    def ingest(self, t: np.ndarray, arb: np.ndarray, length: np.ndarray,
+               payload: np.ndarray, k: int = 0, *, polls: bool = False,
+               idle_s: float = math.inf) -> tuple[int, int]:
+        """Process ordinary 29-bit data frames ``k, k+1, ...`` (arrays of time stamps,
+        identifiers, data lengths and little-endian payloads, as ``on_frame`` would one by
+        one) until all are done or the caller has to poll.
+
+        Returns ``(k, why)``: ``why`` is ``ingest.DONE`` (``k`` = the number of frames),
+        ``ingest.POLL`` (frame ``k - 1`` made a poll due: its time stamp is at or past
+        ``poll_at``, or more than POLL_CLOCK_BACK_S before it) or ``ingest.IDLE`` (frame
+        ``k`` comes more than ``idle_s`` after frame ``k - 1``; it is not processed yet, and
+        the next call starting at ``k`` processes it)."""
+        n = t.shape[0]
+        check_idle = False
+        while k < n:
+            if check_idle and k > 0 and t[k] > t[k - 1] + idle_s:
+                return k, K.IDLE
+            k, why = K.ingest(self._kind, self._states, self._prm, self._gains, self._m,
+                              self._active, self._clk, self._si, self._sf, self._sp,
+                              self._cnt, self._fi, self._ff, self._wr, self._wf, self._ws,
+                              t, arb, length, payload, k,
+                              self.next_poll_s if polls else math.inf, idle_s)
+            if self._cnt[K.N_SENDER_CHANGES] != self._sender_changes_logged:
+                self._log_sender_change(float(t[k - 1]))
+            if why == K.DONE or why == K.POLL or why == K.IDLE:
+                return k, why
+            if why == K.DIVERGED:
+                self._diverged(float(t[k - 1]))
+                check_idle = True
+                continue
+            # the frame k is the engine's Python's (a clock step, a wheel to start, EBC2)
+            tk = float(t[k])
+            if why == K.TIME_JUMP:
+                self._time_jump(tk)
+            ln = int(length[k])
+            self._python_frame(int(arb[k]), int(payload[k]).to_bytes(ln, "little"), tk,
+                               True, False, False, False)
+            k += 1
+            if polls and not self.next_poll_s - POLL_CLOCK_BACK_S <= tk < self.next_poll_s:
+                return k, K.POLL
+            check_idle = True
+        return k, K.DONE
+
+    def presence(self) -> dict[int, tuple[int, float, float, float, float, float]]:
+        """Per input PGN, of the frames used so far: ``(frames, first, last, longest gap,
+        where it began, time stale)``, the time stale being the sum over the gaps of what
+        exceeds the input's stale time."""
+        return {pgn: (int(self._sf[k, K.F_FRAMES]),) + tuple(
+            float(x) for x in self._sf[k, [K.F_FIRST, K.F_LAST, K.F_LONGEST, K.F_LONGEST_AT,
+                                           K.F_STALE_SUM]])
+            for pgn, k in self._slot.items()}
+
+    def stale_time_s(self, pgn: int) -> float:
+        """The stale time of input ``pgn`` [s]."""
+        return float(self._sf[self._slot[pgn], K.F_STALE])
+
+    def _log_sender_change(self, t_s: float) -> None:
+        """A log line (at most one per SENDER_LOG_PERIOD_S of bus time) when an input PGN
+        follows a new sender."""
+        n = int(self._cnt[K.N_SENDER_CHANGES])
+        self._sender_changes_logged = n
+        if self._sender_logged_at <= t_s < self._sender_logged_at + SENDER_LOG_PERIOD_S:
+            return
+        self._sender_logged_at = t_s
+        now = ", ".join(f"{_NAME_OF.get(pgn, pgn)} from 0x{self._si[k, K.I_SENDER] & 0xFF:02X}"
+                        for pgn, k in self._slot.items() if self._si[k, K.I_SENDER] >= 0)
+        log.info("an input's sender fell silent and another took over at %.3f s (%d sender "
+                 "changes so far); inputs now: %s", t_s, n, now)
+
+    def _python_frame(self, arbitration_id: int, data: bytes, t_s: float, is_extended: bool,
+                      is_remote: bool, is_error: bool, is_fd: bool) -> None:
+        """The frames the compiled path leaves to Python: not ordinary data frames, address
+        claims and requests, EBC2's relative speeds, and inputs while a wheel waits to
+        start. The same checks as the compiled path, through the codec's records."""
         st = self.stats
         st.frames += 1
         key = arbitration_id & PGN_ID_MASK
-        fast = self._fast.get(key)
-        if fast is not None and is_extended and not (is_error or is_remote or is_fd
-                                                     or len(data) < fast[0]):
-            # the common inputs, decoded straight into the estimators' measurements
-            if self._admit(arbitration_id, data, t_s, fast[1]):
-                st.decoded += 1
-                fast[2](int.from_bytes(data, "little"), t_s)
-            return
         if key not in self._input_keys and not is_error:
             pf = arbitration_id >> 16 & 0xFF
             if self.claimer is not None and (pf == 0xEE or pf == 0xEA) and not is_remote:
@@ -274,12 +473,11 @@ class Engine:
             st.ignored += 1
             return
         if isinstance(rec, Rejected):
-            st.rejected[rec.reason.name] += 1
+            st.reject(rec.reason.name)
             return
         pgn = rec.pgn
         if not self._admit(arbitration_id, data, t_s, pgn):
             return
-        st.decoded += 1
         if rec.na_mask or rec.error_mask:
             st.na_values += bin(rec.na_mask | rec.error_mask).count("1")
         if pgn == self._v_pgn:
@@ -288,12 +486,12 @@ class Engine:
                 self._v = v
                 self._t_v = t_s
                 self._m.fill(NAN)
-                self._mv.fill(v)
+                self._m[0].fill(v)
                 self._apply(t_s)
         routes = self._speed_routes.get(pgn)
         if routes is not None:
             self._m.fill(NAN)
-            mw = self._mw
+            mw = self._m[1]
             fed = False
             for wh, fld in routes:
                 speed = getattr(rec, fld)
@@ -312,7 +510,7 @@ class Engine:
                 u = self._wheel_torque()
                 if u == u:
                     self._m.fill(NAN)
-                    self._mu.fill(u)
+                    self._m[2].fill(u)
                     self._apply(t_s)
         elif type(rec) is Etc2Frame:
             if rec.gear_ratio == rec.gear_ratio and rec.gear_ratio > 0:
@@ -321,7 +519,8 @@ class Engine:
 
     def _admit(self, arbitration_id: int, data: bytes, t_s: float, pgn: int) -> bool:
         """Checks of a decoded input frame before it is used: False if it is dropped (and
-        counted under ``stats.rejected``).
+        counted under ``stats.rejected``). The checks are the compiled path's
+        (:func:`tirevs.ingest.admit`), the same for every frame:
 
         * BAD_TIMESTAMP: a time stamp that is not finite.
         * FOREIGN_SOURCE: J1939 lets several ECUs send one PGN (and a faulty or hostile node
@@ -339,157 +538,20 @@ class Engine:
           something is wrong (a bridged duplicate, a babbling node, a fuzzer): such frames
           would count one measurement many times.
         """
-        st = self.stats
-        if not t_s - t_s == 0.0:  # nan or infinite
-            st.rejected["BAD_TIMESTAMP"] += 1
-            return False
-        sender = self._sender.get(pgn)
-        if sender != arbitration_id and not self._follow(arbitration_id, t_s, pgn, sender):
-            st.rejected["FOREIGN_SOURCE"] += 1
-            return False
-        last = self._last_t
-        if t_s > last + GAP_RESEED_S and last > -math.inf or t_s < last - TIME_BACK_TOLERANCE_S:
-            held = self._outlier
-            if held is None or abs(t_s - held[0]) > JUMP_AGREE_S:
-                self._outlier = (t_s, last)
-                st.rejected["TIME_OUTLIER"] += 1
-                return False
+        slot = self._slot[pgn]
+        payload = np.uint64(int.from_bytes(data[:8], "little"))
+        args = (self._clk, self._si, self._sf, self._sp, self._cnt, slot, arbitration_id,
+                t_s, payload, min(len(data), 8))
+        verdict = K.admit(*args)
+        if verdict == K.JUMP:
             self._time_jump(t_s)
-            self._sender[pgn] = arbitration_id
-        elif t_s < last:
-            st.out_of_order += 1
-        else:
-            self._last_t = t_s
-            if self._outlier is not None and t_s > self._outlier[1] + JUMP_FORGET_S:
-                self._outlier = None
-        prev = self._last_rx.get(arbitration_id)
-        if prev is not None and 0.0 <= t_s - prev[0] < self._min_interval_s[pgn]:
-            st.rejected["DUPLICATE" if t_s - prev[0] < 1e-3 and prev[1] == data
-                        else "BURST"] += 1
-            return False
-        self._last_rx[arbitration_id] = (t_s, data)
-        return True
-
-    def _follow(self, arbitration_id: int, t_s: float, pgn: int, sender: int | None) -> bool:
-        """Whether a frame of input ``pgn`` from another identifier than the sender followed
-        may be used (and then its sender is followed from now on)."""
-        sa = arbitration_id & 0xFF
-        pinned = self._pinned.get(pgn)
-        if pinned is not None and pinned != sa:
-            return False
-        if sender is not None:
-            if sender & 0xFF != sa:
-                prev = self._last_rx.get(sender)
-                if prev is not None and prev[0] - TIME_BACK_TOLERANCE_S <= t_s \
-                        < prev[0] + self._stale_s[pgn]:
-                    return False  # the usual sender is live
-                st = self.stats
-                st.sender_changes += 1
-                if t_s >= self._sender_logged.get(pgn, -math.inf) + SENDER_LOG_PERIOD_S \
-                        or t_s < self._sender_logged[pgn]:
-                    self._sender_logged[pgn] = t_s
-                    log.info("PGN %d: following source address 0x%02X from %.3f s (0x%02X "
-                             "silent; %d sender changes so far)", pgn, sa, t_s,
-                             sender & 0xFF, st.sender_changes)
-            # else: the same sender with another priority
-        self._sender[pgn] = arbitration_id
-        return True
-
-    def _fast_paths(self) -> dict:
-        """Decoders straight into the measurements for HRW, CCVS1, VDS, EEC1 and ETC2 (the
-        layouts come from the codec, i.e. the DBC); EBC2's relative speeds take the
-        codec's record path. Values are checked with the J1939 rules like the codec does."""
-        from tirevs.codec import HrwFrame
-
-        paths: dict = {}
-        nan = NAN
-        m, mv, mw, mu = self._m, self._mv, self._mw, self._mu
-        apply = self._apply
-        st = self.stats
-
-        def reader(pgn: int, index: int):
-            return self.codec.field_table(pgn)[1][index]
-
-        routes = [(wh, reader(PGN_HRW, HrwFrame.VALUE_FIELDS.index(fld)))
-                  for wh, fld in self._speed_routes.get(PGN_HRW, [])]
-        if routes:
-            def hrw(payload: int, t_s: float) -> None:
-                m.fill(nan)
-                fed = False
-                for wh, (shift, mask, vmax, na_min, scale, offset) in routes:
-                    raw = payload >> shift & mask
-                    if raw <= vmax:
-                        wh.omega = (raw * scale + offset) / wh.cfg.brake_radius_m
-                        wh.t_omega = t_s
-                        mw[wh.index] = wh.omega
-                        fed = True
-                    else:
-                        st.na_values += 1
-                if fed:
-                    apply(t_s)
-            paths[PGN_HRW << 8] = (self.codec.field_table(PGN_HRW)[0], PGN_HRW, hrw)
-        v_fields = {(PGN_CCVS1, "vehicle_speed_mps"): 0, (PGN_VDS, "gnss_speed_mps"): 0}
-        if (self._v_pgn, self._v_field) in v_fields:
-            shift, mask, vmax, _, scale, offset = reader(self._v_pgn, 0)
-
-            def speed(payload: int, t_s: float) -> None:
-                raw = payload >> shift & mask
-                if raw > vmax:
-                    st.na_values += 1
-                    return
-                v = raw * scale + offset
-                self._v = v
-                self._t_v = t_s
-                m.fill(nan)
-                mv.fill(v)
-                apply(t_s)
-            paths[self._v_pgn << 8] = (self.codec.field_table(self._v_pgn)[0], self._v_pgn,
-                                       speed)
-        length, eec1 = self.codec.field_table(PGN_EEC1)
-        pct_f = eec1[0]
-        frac_f = eec1[2] if len(eec1) > 2 else None
-
-        def torque(payload: int, t_s: float) -> None:
-            shift, mask, vmax, _, scale, offset = pct_f
-            raw = payload >> shift & mask
-            if raw > vmax:
-                st.na_values += 1
-                return
-            pct = raw * scale + offset
-            if frac_f is not None:
-                fs, fm, fv, _, fsc, foff = frac_f
-                fraw = payload >> fs & fm
-                if fraw <= fv:
-                    pct += fraw * fsc + foff
-            self._torque_pct = pct
-            self._t_torque = t_s
-            u = self._torque_pct * self._k_torque * self._gear
-            if u == u:
-                m.fill(nan)
-                mu.fill(u)
-                apply(t_s)
-        paths[PGN_EEC1 << 8] = (length, PGN_EEC1, torque)
-        length, etc2 = self.codec.field_table(PGN_ETC2)
-        g_shift, g_mask, g_vmax, _, g_scale, g_off = etc2[0]
-
-        def gear(payload: int, t_s: float) -> None:
-            raw = payload >> g_shift & g_mask
-            if raw > g_vmax:
-                st.na_values += 1
-                return
-            ratio = raw * g_scale + g_off
-            if ratio > 0:
-                self._gear = ratio
-                self._t_gear = t_s
-        paths[PGN_ETC2 << 8] = (length, PGN_ETC2, gear)
-        # a PGN routed otherwise as well (EBC2 carrying the speed reference and wheel
-        # speeds, say) keeps the record path
-        if PGN_EBC2 in (self._v_pgn,) or PGN_EBC2 in self._speed_routes:
-            paths.pop(PGN_EBC2 << 8, None)
-        return paths
+            verdict = K.admit(*args)
+        if self._cnt[K.N_SENDER_CHANGES] != self._sender_changes_logged:
+            self._log_sender_change(t_s)
+        return verdict == K.ADMIT
 
     def _time_jump(self, t_s: float) -> None:
-        """The bus clock stepped back, or the inputs resume after a long gap: restart every
+        """The bus clock stepped, or the inputs resume after a long gap: restart every
         estimator at the next complete inputs, from its current slow states."""
         self.stats.time_jumps += 1
         log.warning("bus time jumped from %.3f s to %.3f s: estimators restart from their "
@@ -504,9 +566,9 @@ class Engine:
             wh.omega = NAN
         self._t_v = self._t_torque = -math.inf
         self._v = self._torque_pct = NAN
-        self._last_rx.clear()
-        self._sender.clear()
-        self._outlier = None
+        self._si[:, K.I_SENDER] = -1
+        self._sf[:, K.F_LAST_T] = -math.inf
+        self._clk[K.C_HAS_OUT] = 0.0
         if math.isfinite(self._t_gear):
             self._t_gear = -math.inf
         self._last_t = t_s
@@ -517,10 +579,11 @@ class Engine:
     def _make_apply(self):
         """The function that applies the measurements in ``self._m`` (rows v, omega, u; nan
         = not in this frame) to every running wheel in one compiled call, and starts the
-        wheels that wait for their first complete inputs. A closure: it runs for every
-        input frame."""
-        many, states, prm, gains = self._many, self._states, self._prm, self._gains
-        m, act, waiting, st = self._m, self._active, self._waiting, self.stats
+        wheels that wait for their first complete inputs (the Python path's; the compiled
+        path steps the wheels itself)."""
+        step_rows, kind = K.step_rows, self._kind
+        states, prm, gains = self._states, self._prm, self._gains
+        m, act, waiting, st, clk = self._m, self._active, self._waiting, self.stats, self._clk
 
         def apply(t_s: float) -> None:
             if waiting:
@@ -528,11 +591,12 @@ class Engine:
                 for wh in started:
                     waiting.remove(wh)
                     act[wh.index] = False  # it has had this frame's measurements
-                n, bad = many(states, prm, gains, t_s, m, act)
+                clk[K.C_WAITING] = len(waiting)
+                n, bad = step_rows(kind, states, prm, gains, t_s, m, act)
                 for wh in started:
                     act[wh.index] = True
             else:
-                n, bad = many(states, prm, gains, t_s, m, act)
+                n, bad = step_rows(kind, states, prm, gains, t_s, m, act)
             st.samples += n
             if bad:
                 self._diverged(t_s)
@@ -554,6 +618,7 @@ class Engine:
         self._active[wh.index] = False
         if wh not in self._waiting:
             self._waiting.append(wh)
+        self._clk[K.C_WAITING] = len(self._waiting)
 
     def _start(self, wh: _Wheel, t_s: float) -> bool:
         """Start a wheel's estimator from the first complete set of inputs: the measured
