@@ -46,3 +46,7 @@ service:
   # tmpfs, so the writes cost the flash nothing
   status_file: /run/tirevs/status.json
   status_period_s: 1.0
+  # the slow states (tire temperature and pressure) across restarts: persistent storage
+  # (systemd's StateDirectory, the Docker volume tirevs-state), written every minute
+  checkpoint_file: /var/lib/tirevs/checkpoint.json
+  checkpoint_period_s: 60.0

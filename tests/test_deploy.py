@@ -50,6 +50,7 @@ INSTALL_CMD = "/opt/tirevs/bin/pip install --only-binary=:all: /wheels/tirevs-*.
 IMAGE_SHARE = "/usr/local/share/tirevs"
 IMAGE_CONFIG = "/etc/tirevs/tirevs.yaml"
 IMAGE_STATUS = "/run/tirevs/status.json"
+IMAGE_STATE = "/var/lib/tirevs/"
 IMAGE_NUMBA_CACHE = "/var/cache/tirevs/numba"
 ENTRYPOINT = ["tirevs", "run"]
 HEALTHCHECK = ["tirevs", "health", IMAGE_CONFIG]
@@ -203,7 +204,8 @@ class CleanInstall:
         self.config = root / "etc" / "tirevs.yaml"
         self.run_dir = root / "run"
         self.status = self.run_dir / "status.json"
-        writable = [self.run_dir, root / "cache", root / "home"]
+        self.state_dir = root / "state"
+        writable = [self.run_dir, self.state_dir, root / "cache", root / "home"]
         for d in writable:
             d.mkdir(parents=True)
             if prefix:
@@ -244,7 +246,8 @@ class CleanInstall:
         self.config.parent.mkdir()
         self.config.write_text(GATEWAY_CONFIG.read_text()
                                .replace(IMAGE_SHARE, str(self.share))
-                               .replace(IMAGE_STATUS, str(self.status)))
+                               .replace(IMAGE_STATUS, str(self.status))
+                               .replace(IMAGE_STATE, f"{self.state_dir}/"))
         for d, _, files in os.walk(self.root):  # readable, like the image's files
             os.chmod(d, os.stat(d).st_mode | 0o555)
             for f in files:

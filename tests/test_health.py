@@ -207,11 +207,13 @@ def test_a_write_failure_is_reported_at_start_and_logged_once_later(tmp_path, ca
 
 def gateway_config(folder: Path) -> Path:
     """docker/tirevs.yaml, the image's configuration, with the image's folders replaced by
-    the repository (for configs/ and dbc/) and ``folder`` (for the status file)."""
+    the repository (for configs/ and dbc/) and ``folder`` (for the status and checkpoint
+    files)."""
     text = (ROOT / "docker" / "tirevs.yaml").read_text()
     assert "/usr/local/share/tirevs/" in text and "/run/tirevs/status.json" in text
     text = text.replace("/usr/local/share/tirevs/", f"{ROOT}/").replace(
-        "/run/tirevs/status.json", str(folder / "status.json"))
+        "/run/tirevs/status.json", str(folder / "status.json")).replace(
+        "/var/lib/tirevs/", f"{folder}/")
     path = folder / "tirevs.yaml"
     path.write_text(text)
     return path

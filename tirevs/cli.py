@@ -206,7 +206,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
         description="Read the J1939 inputs from the bus (kernel filters on the input PGNs), "
         "estimate every monitored tire on each frame, and publish TIRE1/TIRE2 per wheel every "
         "10 s and on a warning change, and TIREVS_EST at the configured rate. Stops cleanly "
-        "on SIGINT or SIGTERM (exit 0). A health line is logged periodically (-v to see it).")
+        "on SIGINT or SIGTERM (exit 0); SIGHUP reloads the configuration file (the warning "
+        "thresholds, output rates, health and checkpoint periods; it logs what needs a "
+        "restart). A health line is logged periodically (-v to see it).")
     p.add_argument("config", type=Path, help="service configuration YAML")
     _add_bus_args(p)
     p.add_argument("--duration", type=float, help="stop after this many seconds")
