@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from tirevs.checkpoint import (CheckpointError, WheelCheckpoint, read_checkpoint,
-                               write_checkpoint)
+                               remove_leftovers, write_checkpoint)
 from tirevs.config import load_service_config
 from tirevs.engine import Engine
 from tirevs.simulator import simulate
@@ -90,6 +90,13 @@ def test_sigkill_at_any_moment_leaves_a_valid_checkpoint(tmp_path):
             wheels = read_checkpoint(p, fp="kill", now_wall_s=1e6, max_age_s=1e9)
             assert len(wheels) == 40
     assert p.exists()
+    # what a kill mid-write leaves (temporaries never renamed) goes at the next start
+    left = len(list(tmp_path.glob(".ck.json.*.tmp")))
+    (tmp_path / ".ck.json.abc123.tmp").write_text("{")
+    (tmp_path / ".other.json.abc123.tmp").write_text("{")
+    assert remove_leftovers(p) == left + 1
+    assert [f.name for f in tmp_path.iterdir() if f.name.endswith(".tmp")] == [
+        ".other.json.abc123.tmp"]
 
 
 def test_engine_resumes_the_slow_states(paper_scenario):

@@ -13,6 +13,7 @@ never a torn file. A checkpoint written for another estimator, truck or set of w
 
 from __future__ import annotations
 
+import glob
 import hashlib
 import json
 import math
@@ -87,6 +88,21 @@ def write_checkpoint(path: str | Path, wheels: Sequence[WheelCheckpoint], *, wal
         pass
     finally:
         os.close(dfd)
+
+
+def remove_leftovers(path: str | Path) -> int:
+    """Delete the temporary files a writer of checkpoint ``path`` killed mid-write left
+    beside it (``.NAME.*.tmp``, never renamed); returns how many."""
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    n = 0
+    for tmp in folder.glob(f".{glob.escape(path.name)}.*.tmp"):
+        try:
+            tmp.unlink()
+            n += 1
+        except OSError:
+            pass
+    return n
 
 
 def read_checkpoint(path: str | Path, *, fp: str, now_wall_s: float,

@@ -99,7 +99,8 @@ from typing import Any, NamedTuple
 
 import can
 
-from tirevs.checkpoint import CheckpointError, WheelCheckpoint, read_checkpoint, write_checkpoint
+from tirevs.checkpoint import (CheckpointError, WheelCheckpoint, read_checkpoint,
+                               remove_leftovers, write_checkpoint)
 from tirevs.config import ServiceConfig, load_service_config
 from tirevs.engine import Engine, OutFrame, WheelReport
 from tirevs.errors import TirevsError
@@ -539,6 +540,10 @@ class Service:
         fp = self._engine.fingerprint
         resumed: list[WheelCheckpoint] = []
         wall = time.time()
+        n_left = remove_leftovers(path)
+        if n_left:
+            log.info("removed %d temporary file(s) of a checkpoint write that was cut off "
+                     "(the checkpoint itself is whole: it is replaced in one rename)", n_left)
         if not path.exists():
             log.info("no checkpoint %s yet: every wheel starts from the reference pressure "
                      "and the ambient temperature", path)
