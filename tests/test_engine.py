@@ -272,3 +272,15 @@ def test_input_sources_are_checked(tmp_path):
                        + f"\ninput_sources: {value}\n")
         with pytest.raises(ConfigError, match=match):
             load_service_config(bad)
+
+
+def test_repeated_events_are_logged_rate_limited(caplog):
+    from tirevs.engine import EVENT_LOG_PERIOD_S, _EventLog
+    event = _EventLog()
+    with caplog.at_level("WARNING", logger="tirevs.engine"):
+        for k in range(1000):  # one a millisecond for a second, then one 20 s later
+            event(k * 1e-3, "clock jumped at %.3f", k * 1e-3)
+        event(1.0 + 2 * EVENT_LOG_PERIOD_S, "clock jumped at %.3f", 21.0)
+    lines = [r.getMessage() for r in caplog.records]
+    assert lines == ["clock jumped at 0.000",
+                     "clock jumped at 21.000 (999 more since the last such line, not logged)"]

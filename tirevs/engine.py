@@ -57,8 +57,31 @@ GAP_RESEED_S = 5.0
 JUMP_AGREE_S = GAP_RESEED_S
 #: an outlier no later frame agreed with is forgotten after this much bus time [s]
 JUMP_FORGET_S = 1.0
-#: at most one log line per input message and this much bus time when its sender changes
+#: at most one log line per this much bus time when an input's sender changes
 SENDER_LOG_PERIOD_S = 60.0
+#: at most one log line per this much bus time for clock jumps, and per wheel for resets
+EVENT_LOG_PERIOD_S = 10.0
+
+
+class _EventLog:
+    """Log lines of an event that bad input can repeat at any rate: the first at once, then
+    at most one per ``period_s`` of bus time, each saying how many were not logged."""
+
+    __slots__ = ("period_s", "last", "skipped")
+
+    def __init__(self, period_s: float = EVENT_LOG_PERIOD_S) -> None:
+        self.period_s = period_s
+        self.last = -math.inf
+        self.skipped = 0
+
+    def __call__(self, t_s: float, msg: str, *args: object) -> None:
+        if self.last <= t_s < self.last + self.period_s:
+            self.skipped += 1
+            return
+        if self.skipped:
+            msg += f" ({self.skipped} more since the last such line, not logged)"
+        self.last, self.skipped = t_s, 0
+        log.warning(msg, *args)
 PGN_HRW, PGN_EBC2, PGN_CCVS1, PGN_VDS, PGN_EEC1, PGN_ETC2 = 65134, 65215, 65265, 65256, 61444, 61445
 _PGN_OF = {"HRW": PGN_HRW, "EBC2": PGN_EBC2, "CCVS1": PGN_CCVS1, "VDS": PGN_VDS,
            "EEC1": PGN_EEC1, "ETC2": PGN_ETC2}
@@ -262,6 +285,8 @@ class Engine:
         self.stats = EngineStats(self._cnt)
         self._sender_changes_logged = 0
         self._sender_logged_at = -math.inf
+        self._log_jump = _EventLog()
+        self._log_reset = [_EventLog() for _ in self._wheels]
         self._waiting: list[_Wheel] = list(self._wheels)  # not started yet (or again)
         self._clk[K.C_WAITING] = len(self._waiting)
         self._apply = self._make_apply()
@@ -554,8 +579,8 @@ class Engine:
         """The bus clock stepped, or the inputs resume after a long gap: restart every
         estimator at the next complete inputs, from its current slow states."""
         self.stats.time_jumps += 1
-        log.warning("bus time jumped from %.3f s to %.3f s: estimators restart from their "
-                    "current temperature and pressure", self._last_t, t_s)
+        self._log_jump(t_s, "bus time jumped from %.3f s to %.3f s: estimators restart from "
+                       "their current temperature and pressure", self._last_t, t_s)
         resume = {ck.location: ck for ck in self.checkpoint()}
         for wh in self._wheels:
             ck = resume.get(wh.cfg.location)
@@ -609,8 +634,9 @@ class Engine:
                 self.stats.resets += 1
                 wh.diverged_at = t_s
                 x = wh.est.state
-                log.warning("wheel %s: estimator diverged at t=%.3f s (P=%g bar, T=%g degC); "
-                            "reset", wh.cfg.name, t_s, x[3], x[2])
+                self._log_reset[wh.index](
+                    t_s, "wheel %s: estimator diverged at t=%.3f s (P=%g bar, T=%g degC); "
+                    "reset", wh.cfg.name, t_s, x[3], x[2])
 
     def _stop_wheel(self, wh: _Wheel) -> None:
         """The wheel waits for its next complete inputs to start again."""
