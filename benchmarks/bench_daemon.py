@@ -171,7 +171,8 @@ def bench_per_frame(duration_s: float) -> None:
     print(f"    engine.on_frame + poll   {_summary(ours)}")
     print(f"      frames with no output  {_summary(quiet)}  ({len(quiet)})")
     print(f"      frames with outputs    {_summary(sending)}  ({len(sending)})")
-    print(f"    of which tirevs decode   {_summary(codec_only)}")
+    print(f"    tirevs codec.decode      {_summary(codec_only)}  (the record path; the "
+          "engine's compiled path decodes ordinary frames itself)")
     print(f"    cantools decode + encode {_summary(naive)}  (the naive codec, no estimator)")
     target = "met" if statistics.median(ours) <= 20_000 else "NOT met"
     print(f"    target median <= 20 us: {target}")
