@@ -206,6 +206,14 @@ def admit(clk, si, sf, sp, cnt, slot, arb, t, payload, length):
     return ADMIT
 
 
+@njit(cache=True)
+def _raw(payload, fi, slot, f):
+    """Raw value of field ``f`` of a slot's little-endian payload, and whether it is valid
+    (above the valid range: not available or error)."""
+    raw = np.int64(payload >> np.uint64(fi[slot, f, 0])) & fi[slot, f, 1]
+    return raw, raw <= fi[slot, f, 2]
+
+
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def ingest(kind, states, prm, g, m, active, clk, si, sf, sp, cnt, fi, ff, wr, wf, ws,
            t_in, arb_in, len_in, pay_in, k0, poll_at, idle_s):
@@ -255,8 +263,8 @@ def ingest(kind, states, prm, g, m, active, clk, si, sf, sp, cnt, fi, ff, wr, wf
                 if wr[i, 0] != slot:
                     continue
                 f = wr[i, 1]
-                raw = np.int64(payload >> np.uint64(fi[slot, f, 0])) & fi[slot, f, 1]
-                if raw <= fi[slot, f, 2]:
+                raw, ok = _raw(payload, fi, slot, f)
+                if ok:
                     w = (raw * ff[slot, f, 0] + ff[slot, f, 1]) / wf[i]
                     ws[i, 0] = w
                     ws[i, 1] = t
@@ -264,49 +272,38 @@ def ingest(kind, states, prm, g, m, active, clk, si, sf, sp, cnt, fi, ff, wr, wf
                     step = True
                 else:
                     cnt[N_NA] += 1
-        elif role == ROLE_SPEED:
-            raw = np.int64(payload >> np.uint64(fi[slot, 0, 0])) & fi[slot, 0, 1]
-            if raw > fi[slot, 0, 2]:
-                cnt[N_NA] += 1
-            else:
-                v = raw * ff[slot, 0, 0] + ff[slot, 0, 1]
-                clk[C_V] = v
-                clk[C_T_V] = t
-                m[:, :] = np.nan
-                m[0, :] = v
-                step = True
-        elif role == ROLE_TORQUE:
-            raw = np.int64(payload >> np.uint64(fi[slot, 0, 0])) & fi[slot, 0, 1]
-            if raw > fi[slot, 0, 2]:
-                cnt[N_NA] += 1
-            else:
-                pct = raw * ff[slot, 0, 0] + ff[slot, 0, 1]
-                f = si[slot, I_AUX]
-                if f >= 0:
-                    fr = np.int64(payload >> np.uint64(fi[slot, f, 0])) & fi[slot, f, 1]
-                    if fr <= fi[slot, f, 2]:
-                        pct += fr * ff[slot, f, 0] + ff[slot, f, 1]
-                clk[C_PCT] = pct
-                clk[C_T_PCT] = t
-                u = pct * clk[C_K_TORQUE] * clk[C_GEAR]
-                if u == u:
-                    m[:, :] = np.nan
-                    m[2, :] = u
-                    step = True
-        elif role == ROLE_GEAR:
-            raw = np.int64(payload >> np.uint64(fi[slot, 0, 0])) & fi[slot, 0, 1]
-            if raw > fi[slot, 0, 2]:
-                cnt[N_NA] += 1
-            else:
-                ratio = raw * ff[slot, 0, 0] + ff[slot, 0, 1]
-                if ratio > 0:
-                    clk[C_GEAR] = ratio
-                    clk[C_T_GEAR] = t
         elif role == ROLE_OTHER:  # an input no estimate uses: its values are only checked
             for f in range(si[slot, I_NFIELDS]):
-                raw = np.int64(payload >> np.uint64(fi[slot, f, 0])) & fi[slot, f, 1]
-                if raw > fi[slot, f, 2]:
+                if not _raw(payload, fi, slot, f)[1]:
                     cnt[N_NA] += 1
+        elif role >= 0:  # a single value: speed, torque or gear
+            raw, ok = _raw(payload, fi, slot, 0)
+            if not ok:
+                cnt[N_NA] += 1
+            else:
+                x = raw * ff[slot, 0, 0] + ff[slot, 0, 1]
+                if role == ROLE_SPEED:
+                    clk[C_V] = x
+                    clk[C_T_V] = t
+                    m[:, :] = np.nan
+                    m[0, :] = x
+                    step = True
+                elif role == ROLE_TORQUE:
+                    f = si[slot, I_AUX]
+                    if f >= 0:
+                        fr, fr_ok = _raw(payload, fi, slot, f)
+                        if fr_ok:
+                            x += fr * ff[slot, f, 0] + ff[slot, f, 1]
+                    clk[C_PCT] = x
+                    clk[C_T_PCT] = t
+                    u = x * clk[C_K_TORQUE] * clk[C_GEAR]
+                    if u == u:
+                        m[:, :] = np.nan
+                        m[2, :] = u
+                        step = True
+                elif x > 0:  # ROLE_GEAR
+                    clk[C_GEAR] = x
+                    clk[C_T_GEAR] = t
         if step:
             stepped, bad = step_rows(kind, states, prm, g, t, m, active)
             cnt[N_SAMPLES] += stepped

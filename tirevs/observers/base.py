@@ -59,39 +59,6 @@ P_BOUNDS_BAR = (0.3, 15.0)
 T_BOUNDS_DEGC = (-60.0, 200.0)
 
 
-def _make_many(step):
-    """A compiled loop that applies one time stamp's measurements to several estimators
-    whose states are the rows of one array (the engine's wheels): one call per frame."""
-    p_lo, p_hi = P_BOUNDS_BAR
-    t_lo, t_hi = T_BOUNDS_DEGC
-
-    @njit(cache=False, fastmath=FASTMATH, error_model="numpy")
-    def many(states, prm, g, t, m, active):
-        """Step the rows with ``active[i]`` that have a measurement in column ``i`` of ``m``
-        (rows v, omega, u; nan = none); clear ``active[i]`` where the state left the
-        physical region. Returns ``(stepped, diverged)``."""
-        bad = 0
-        n = 0
-        for i in range(states.shape[0]):
-            v = m[0, i]
-            w = m[1, i]
-            u = m[2, i]
-            if not active[i] or (math.isnan(v) and math.isnan(w) and math.isnan(u)):
-                continue
-            n += 1
-            s = states[i]
-            step(s, prm, g, t, v, w, u)
-            p = s[S_X + 3]
-            temp = s[S_X + 2]
-            vv = s[S_X]
-            if not (p_lo < p < p_hi and t_lo < temp < t_hi and -1e3 < vv < 1e3):
-                active[i] = False
-                bad += 1
-        return n, bad
-    return many
-
-
-
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def _radius_crr(temp, p, v, prm):
     """Effective radius (12) and C_rr (5) of one state (one compiled call for both)."""
@@ -152,7 +119,6 @@ class Estimator:
     #: the compiled step and its batch loop (set by each estimator, as staticmethods)
     _kernel: ClassVar[Any]
     _batch_kernel: ClassVar[Any]
-    _many_kernel: ClassVar[Any]
     _n_state: ClassVar[int] = S_HEAD
 
     def __init__(self, params: ModelParams | None = None, gains: Any = None,
@@ -191,17 +157,13 @@ class Estimator:
 
     def bind(self, row: np.ndarray) -> None:
         """Keep the state in ``row`` (one row of a 2-D array shared by several estimators of
-        the same kind, stepped together with :meth:`kernel_many`)."""
+        the same kind, stepped together by the engine: tirevs.ingest.step_rows)."""
         row[:] = self._s
         self._s = row
 
     @property
     def n_state(self) -> int:
         return self._n_state
-
-    def kernel_many(self):
-        """The compiled multi-estimator loop of this estimator kind (see ``_make_many``)."""
-        return self._many_kernel
 
     @property
     def state(self) -> np.ndarray:

@@ -11,7 +11,7 @@ from numba import njit
 from tirevs import model
 from tirevs.model import FASTMATH
 from tirevs.observers.base import (S_HEAD, S_T, S_U, S_X, Estimator, InitialGuess, _hold,
-                                   _make_batch, _make_many)
+                                   _make_batch)
 
 # EKF gains vector layout
 (E_QV, E_QW, E_QT, E_QP, E_RV, E_RW, E_H, E_TAMB, E_JTAU, E_JTHR, E_JVAR, E_JHOLD,
@@ -206,7 +206,6 @@ def ekf_step(s, prm, g, t_new, v_m, w_m, u_m):
 
 
 _ekf_batch = _make_batch(ekf_step)
-_ekf_many = _make_many(ekf_step)
 
 
 @dataclass(frozen=True, slots=True)
@@ -278,5 +277,4 @@ class ExtendedKalmanFilter(Estimator):
 
     _kernel = staticmethod(ekf_step)
     _batch_kernel = staticmethod(_ekf_batch)
-    _many_kernel = staticmethod(_ekf_many)
 

@@ -51,7 +51,7 @@ from numba import njit
 from tirevs import model
 from tirevs.model import FASTMATH, ModelParams
 from tirevs.observers.base import (S_HEAD, S_T, S_U, S_VM, S_WM, S_X, Estimator, _hold,
-                                   _make_batch, _make_many)
+                                   _make_batch)
 
 # SMO gains vector layout
 (G_L1, G_L2, G_L3, G_L4, G_PHI1, G_PHI2, G_H, G_TAMB, G_TAU1, G_K4, G_PHI4, G_TAU2, G_TON,
@@ -229,7 +229,6 @@ def smo_step(s, prm, g, t_new, v_m, w_m, u_m):
 
 
 _smo_batch = _make_batch(smo_step)
-_smo_many = _make_many(smo_step)
 
 
 @dataclass(frozen=True, slots=True)
@@ -454,7 +453,6 @@ class SlidingModeObserver(Estimator):
 
     _kernel = staticmethod(smo_step)
     _batch_kernel = staticmethod(_smo_batch)
-    _many_kernel = staticmethod(_smo_many)
 
 
 class CorrectedSlidingModeObserver(SlidingModeObserver):
