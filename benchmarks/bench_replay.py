@@ -14,13 +14,14 @@ Then it prints, in frames per second of the same file:
 
 * python-can: ``can.LogReader`` (``CanutilsLogReader``) merely iterating the file, the
   baseline;
-* tirevs reader: :func:`tirevs.canlog.open_log` iterating the file;
+* tirevs reader: :func:`tirevs.canlog.open_log` iterating the file as tuples, and its
+  ``batches()`` (the compiled reader replay uses: arrays per chunk);
 * tirevs replay: :func:`tirevs.replay.replay` end to end (reader, engine, estimates CSV and
   ``candump -L`` output);
 
-and the ratio replay / python-can, whose target is at least 1.0; also the bare engine
-(``on_frame`` and ``poll`` over the input frames read beforehand), the floor of any replay
-through it. The measurements take turns for ``--repeat`` rounds (default 2) and the best of
+and the ratio replay / python-can, whose target is at least 1.0; also the engine called
+frame by frame as the daemon calls it (``on_frame`` and ``poll`` over the input frames read
+beforehand), which replay's batches through the same compiled path outrun. The measurements take turns for ``--repeat`` rounds (default 2) and the best of
 each counts, so that a load change on the machine hits all of them alike.
 """
 
@@ -189,6 +190,10 @@ def main(argv: list[str] | None = None) -> int:
             for _ in open_log(log):
                 pass
 
+        def ours_batches() -> None:
+            for _ in open_log(log).batches():
+                pass
+
         summaries = []
 
         def ours_replay() -> None:
@@ -196,8 +201,9 @@ def main(argv: list[str] | None = None) -> int:
 
         runs = {"python-can LogReader, iterating only": python_can,
                 "tirevs reader, iterating only": ours_reader,
+                "tirevs reader, batches()": ours_batches,
                 "tirevs replay (reader + engine + CSV + log)": ours_replay,
-                f"engine alone on the {len(inputs)} input frames": engine_run}
+                f"engine per frame on the {len(inputs)} input frames": engine_run}
         # rounds in turn, best of each: a load change on the machine hits all alike
         best = {name: float("inf") for name in runs}
         for _ in range(args.repeat):

@@ -7,6 +7,7 @@ import argparse
 import csv
 import dataclasses
 import gzip
+import random
 import io
 import itertools
 import math
@@ -374,3 +375,65 @@ def test_lost_address_claim_is_reported(config, tmp_path):
     assert any("took source address 0x33" in w for w in s.warnings)
     rows = read_csv(s.csv_path)
     assert rows and max(float(r["timestamp"]) for r in rows) < t0 + 2.0 + 0.2
+
+
+def _hostile_log(tmp_path):
+    """The steady drive with everything the per-frame path treats specially: a second sender
+    of HRW, error, remote and CAN FD frames, short frames, an address request, a stray time
+    stamp far ahead and one far back, a clock step back, a 10 s silence, frames slightly
+    out of order, out-of-range wheel speeds (a divergence), duplicates."""
+    drive = gzip.decompress(STEADY.read_bytes()).decode().splitlines()
+    rng = random.Random(7)
+    out = []
+    for k, ln in enumerate(drive):
+        ts, ch, frame = ln.split()
+        t = float(ts[1:-1])
+        ident, body = frame.split("#")
+        pgn = int(ident, 16) >> 8 & 0x3FFFF
+        out.append((t, f"{ident}#{body}"))
+        if pgn == 0xFE6E and k % 7 == 0:
+            out.append((t + 0.002, f"{ident[:6]}4C#{rng.randbytes(8).hex().upper()}"))
+        if k % 97 == 0:
+            out.append((t + 0.001, "20000080#0000000000000000"))  # an error frame
+        if k % 131 == 0:
+            out.append((t + 0.001, f"{ident}#R"))
+        if k % 151 == 0:
+            out.append((t + 0.001, f"{ident}##1{body}{body}"))
+        if k % 173 == 0:
+            out.append((t + 0.001, f"{ident}#{body[:6]}"))
+        if k % 211 == 0 and pgn == 0xFE6E:
+            out.append((t, f"{ident}#{body}"))  # a duplicate
+        if k == len(drive) // 5:
+            out.append((t + 0.001, "18EAFF00#00EE00"))  # a request for address claims
+            out.append((t + 1e6, f"{ident}#{body}"))
+            out.append((t + 0.003, f"{ident}#{body}"))
+            out.append((t - 1e3, f"{ident}#{body}"))
+        if len(drive) // 3 < k < len(drive) // 3 + 40 and pgn == 0xFE6E:
+            out.append((t + 0.004, f"{ident}#FF00FF00FF00FF00"))  # wheels at 2,550 km/h
+    t0, t_end = out[0][0], max(t for t, _ in out)
+    third = (t_end - t0) / 3.0
+    # the clock steps 30 s back in the second third; in the last the inputs resume 10 s
+    # after they stopped (the daemon polls meanwhile)
+    cut = [(t - 30.0 if t0 + third < t <= t0 + 2 * third else
+            t + 10.0 if t > t0 + 2 * third else t, f) for t, f in out]
+    path = tmp_path / "hostile.log"
+    path.write_text("".join(f"({t:.6f}) can0 {f}\n" for t, f in cut))
+    return path
+
+
+def test_batches_equal_frame_by_frame_on_a_hostile_log(config, tmp_path, monkeypatch):
+    import tirevs.replay as rp
+    path = _hostile_log(tmp_path)
+    [fast] = replay(config, [path], out_dir=tmp_path / "batches", jobs=1)
+    monkeypatch.setattr(rp, "BATCHES", False)
+    [slow] = replay(config, [path], out_dir=tmp_path / "frames", jobs=1)
+    assert _strip(fast) == _strip(slow)
+    assert Path(fast.csv_path).read_bytes() == Path(slow.csv_path).read_bytes()
+    assert Path(fast.log_path).read_bytes() == Path(slow.log_path).read_bytes()
+    # the log exercised what it was made for
+    why = fast.rejected_by_reason
+    for reason in ("FOREIGN_SOURCE", "TIME_OUTLIER", "DUPLICATE", "SHORT_DLC",
+                   "REMOTE_FRAME", "FD_FRAME", "ERROR_FRAME"):
+        assert why.get(reason, 0) > 0, (reason, why)
+    assert fast.resets > 0 and fast.out_of_order >= 0
+    assert fast.frames_sent.get("claim", 0) >= 2  # the first claim, and the answer

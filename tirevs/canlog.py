@@ -63,9 +63,12 @@ import zlib
 from binascii import unhexlify
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import IO, Any, Final, TypeAlias
+from typing import IO, TYPE_CHECKING, Any, Final, TypeAlias
 
 from tirevs.errors import LogFormatError
+
+if TYPE_CHECKING:
+    from tirevs.fastlog import FrameBatch
 
 __all__ = [
     "CAN_ERR_FLAG",
@@ -403,6 +406,50 @@ class LogReader:
             if self.progress is not None:
                 self.progress(self)
 
+    def batches(self) -> Iterator[FrameBatch]:
+        """The frames of a ``candump -L`` log as :class:`~tirevs.fastlog.FrameBatch` es, one
+        per chunk (about a megabyte), parsed by a compiled kernel.
+
+        The same frames, in the same order, and the same counters, messages, channels,
+        progress calls and errors as iterating the reader; like iteration, only once. A
+        batch may be empty (a chunk without frames).
+
+        Raises
+        ------
+        ValueError
+            The log is not in the ``candump`` format (iterate the reader for the others).
+        """
+        if self.format != "candump":
+            raise ValueError(f"{self.path}: batches() reads only the candump format, not "
+                             f"{self.format!r}; iterate the reader for its frames")
+        from tirevs.fastlog import candump_batches  # imports numba: only when asked for
+
+        def run() -> Iterator[FrameBatch]:
+            # the frame of __iter__ around the fast candump reader
+            if self._used:
+                raise RuntimeError(f"{self.path}: a LogReader can be iterated only once")
+            self._used = True
+            try:
+                self._raw = open(self.path, "rb")  # noqa: SIM115
+            except OSError as exc:
+                raise LogFormatError(f"{self.path}: cannot read: {exc.strerror or exc}"
+                                     ) from None
+            stream: IO[bytes] = gzip.GzipFile(fileobj=self._raw, mode="rb") \
+                if self.compressed else self._raw
+            try:
+                yield from candump_batches(self, stream)
+            except (OSError, EOFError, zlib.error) as exc:
+                self.stopped_early = True
+                self._bad(self.lines + 1, f"read error, stopped: {exc}")
+            finally:
+                if stream is not self._raw:
+                    stream.close()
+                self._raw.close()
+                if self.progress is not None:
+                    self.progress(self)
+
+        return run()
+
     def _chunks(self, stream: IO[bytes]) -> Iterator[list[bytes]]:
         """Lists of whole lines, about a megabyte at a time (``read1``: a damaged .gz gives
         the lines before the damage, then the error)."""
@@ -430,50 +477,54 @@ class LogReader:
                 progress(self)
 
     def _candump(self, stream: IO[bytes]) -> Iterator[Frame]:
-        """``candump -L``: the hot loop; a line that does not fit the fast path is retried by
-        :meth:`_candump_slow`, which says what is wrong with it."""
+        """``candump -L``, line by line (``batches`` reads it faster, with the same result)."""
         chans: set[bytes] = set()
         add_chan = chans.add
+        line_frame = self._candump_line
         n = 0
         for chunk in self._chunks(stream):
-            base = self.lines + 1
-            for lineno, line in enumerate(chunk, base):
-                p = line.split()
-                try:
-                    ts, ch, frame = p
-                    if ts[0] != 40 or ts[-1] != 41:  # "(" ... ")"
-                        raise ValueError
-                    t = float(ts[1:-1])
-                    ident, body = frame.split(b"#", 1)
-                    arb = int(ident, 16)
-                    data = unhexlify(body)
-                    if len(ident) == 8:
-                        if arb > CAN_EFF_MASK or len(data) > 8:
-                            raise ValueError
-                        ext = True
-                    elif len(ident) == 3 and arb <= CAN_SFF_MASK and len(data) <= 8:
-                        ext = False
-                    else:
-                        raise ValueError
-                except (ValueError, IndexError):
-                    if not p:
-                        continue
-                    fr = self._candump_slow(p, lineno)
-                    if fr is None:
-                        continue
-                    ch = p[1]
-                    add_chan(ch)
-                    n += 1
-                    self.frames = n
-                    yield fr
+            for lineno, line in enumerate(chunk, self.lines + 1):
+                got = line_frame(line, lineno)
+                if got is None:
                     continue
+                fr, ch, slow = got
                 add_chan(ch)
                 n += 1
-                yield (t, arb, data, ext, False, False, False)
+                if slow:
+                    self.frames = n
+                yield fr
             self.frames = n
             self._note_channels(chans)
         self.frames = n
         self._note_channels(chans)
+
+    def _candump_line(self, line: bytes, lineno: int) -> tuple[Frame, bytes, bool] | None:
+        """One ``candump -L`` line: ``(frame, interface, slow)``, or None for a blank or
+        malformed line (reported). The common form is checked here; any other line is
+        retried by :meth:`_candump_slow` (``slow``), which says what is wrong with it."""
+        p = line.split()
+        try:
+            ts, ch, frame = p
+            if ts[0] != 40 or ts[-1] != 41:  # "(" ... ")"
+                raise ValueError
+            t = float(ts[1:-1])
+            ident, body = frame.split(b"#", 1)
+            arb = int(ident, 16)
+            data = unhexlify(body)
+            if len(ident) == 8:
+                if arb > CAN_EFF_MASK or len(data) > 8:
+                    raise ValueError
+                ext = True
+            elif len(ident) == 3 and arb <= CAN_SFF_MASK and len(data) <= 8:
+                ext = False
+            else:
+                raise ValueError
+        except (ValueError, IndexError):
+            if not p:
+                return None
+            fr = self._candump_slow(p, lineno)
+            return None if fr is None else (fr, p[1], True)
+        return (t, arb, data, ext, False, False, False), ch, False
 
     def _peek_channel(self, chunk: list[bytes]) -> None:
         """Note the interface of the first frame line before any frame is yielded."""

@@ -422,7 +422,7 @@ class Engine:
         n = t.shape[0]
         check_idle = False
         while k < n:
-            if check_idle and k > 0 and t[k] > t[k - 1] + idle_s:
+            if check_idle and t[k] > self._clk[K.C_LAST_T] + idle_s:
                 return k, K.IDLE
             k, why = K.ingest(self._kind, self._states, self._prm, self._gains, self._m,
                               self._active, self._clk, self._si, self._sf, self._sp,
@@ -449,6 +449,11 @@ class Engine:
                 return k, K.POLL
             check_idle = True
         return k, K.DONE
+
+    @property
+    def bus_time_s(self) -> float:
+        """The newest input time stamp used (-inf before the first): the engine's clock."""
+        return float(self._clk[K.C_LAST_T])
 
     def presence(self) -> dict[int, tuple[int, float, float, float, float, float]]:
         """Per input PGN, of the frames used so far: ``(frames, first, last, longest gap,

@@ -227,17 +227,17 @@ def ingest(kind, states, prm, g, m, active, clk, si, sf, sp, cnt, fi, ff, wr, wf
     ``wf`` [wheel] the brake controller's radius, ``ws`` [wheel, (omega, its time)]. After
     a frame at ``t`` with ``t >= poll_at`` or ``t < poll_at - POLL_CLOCK_BACK_S`` the call returns POLL
     (the engine's poll has frames due); before a frame that comes more than ``idle_s``
-    after the previous one, IDLE (the daemon would have polled in between)."""
+    after the newest time stamp used, IDLE (the daemon would have polled in between)."""
     n_slots = si.shape[0]
     n_wheels = states.shape[0]
     k = k0
     n = t_in.shape[0]
     while k < n:
+        t = t_in[k]
+        if k > k0 and t > clk[C_LAST_T] + idle_s:
+            return k, IDLE
         if clk[C_WAITING] != 0.0:
             return k, PYTHON
-        t = t_in[k]
-        if k > k0 and t > t_in[k - 1] + idle_s:
-            return k, IDLE
         arb = np.int64(arb_in[k])
         key = arb & 0x03FFFF00
         slot = -1

@@ -61,7 +61,6 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
-import itertools
 import math
 import os
 import sys
@@ -74,10 +73,13 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any, TextIO
 
+import numpy as np
+
 from tirevs.canlog import FORMATS, LogReader, format_candump_line, open_log
 from tirevs.codec import PGN_CCVS1, PGN_EBC2, PGN_EEC1, PGN_ETC2, PGN_HRW, PGN_ID_MASK, PGN_VDS
 from tirevs.config import ServiceConfig
-from tirevs.engine import POLL_CLOCK_BACK_S, DEFAULT_PERIOD_S, Engine, WheelReport
+from tirevs.engine import GAP_RESEED_S, POLL_CLOCK_BACK_S, Engine, WheelReport
+from tirevs.ingest import IDLE
 from tirevs.errors import TirevsError
 
 __all__ = [
@@ -346,7 +348,7 @@ def _csv_text(s: str) -> str:
     return s
 
 
-def _receive_table(engine: Engine, trackers: dict[int, _Tracker]
+def _receive_table(engine: Engine, trackers: dict[int, Any]
                    ) -> tuple[dict[int, Any], list[tuple[int, frozenset[int]]]]:
     """The daemon's receive filters as one lookup on ``arbitration_id & 0x03FFFF00``.
 
@@ -373,39 +375,36 @@ def _receive_table(engine: Engine, trackers: dict[int, _Tracker]
     return table, [(m, frozenset(ids)) for m, ids in slow.items()]
 
 
-class _Tracker:
-    """Presence of one input PGN, computed as the frames stream by (constant memory)."""
-
-    __slots__ = ("first", "frames", "last", "limit", "longest", "longest_at", "pgn", "stale")
-
-    def __init__(self, pgn: int, limit: float) -> None:
-        self.pgn = pgn
-        self.limit = limit
-        self.frames = 0
-        self.first = math.nan
-        self.last = math.nan
-        self.longest = 0.0
-        self.longest_at = math.nan
-        self.stale = 0.0
-
-    def gap(self, start: float, end: float) -> None:
+def _presence(name: str, pgn: int, used: bool, seen: tuple, limit: float, t0: float,
+              t1: float) -> InputPresence:
+    """An input's presence over the log ``[t0, t1]`` from the engine's record of the frames
+    it used (:meth:`Engine.presence`), the log's start and end counted as gaps too."""
+    frames, first, last, longest, longest_at, stale = seen
+    if frames == 0:
+        span = max(t1 - t0, 0.0)
+        return InputPresence(name, pgn, used, 0, math.nan, math.nan, span, 0.0, span, limit)
+    for start, end in ((t0, first), (last, t1)):
         g = end - start
-        if g > self.longest:
-            self.longest = g
-            self.longest_at = start
-        if g > self.limit:
-            self.stale += g - self.limit
+        if g > longest:
+            longest, longest_at = g, start
+        if g > limit:
+            stale += g - limit
+    return InputPresence(name, pgn, used, frames, first, last, longest, longest_at - t0,
+                         stale, limit)
 
-    def result(self, name: str, used: bool, t0: float, t1: float) -> InputPresence:
-        if self.frames == 0:
-            span = max(t1 - t0, 0.0)
-            return InputPresence(name, self.pgn, used, 0, math.nan, math.nan, span, 0.0,
-                                 span, self.limit)
-        self.gap(t0, self.first)
-        self.gap(self.last, t1)
-        return InputPresence(name, self.pgn, used, self.frames, self.first, self.last,
-                             self.longest, self.longest_at - t0, self.stale, self.limit)
 
+def _first_time(batch: Any) -> float:
+    """The time stamp of a batch's first frame (nan if it has none)."""
+    if batch.extras and batch.extras[0][0] == 0:
+        return batch.extras[0][1][0]
+    return float(batch.t[0]) if len(batch.t) else batch.extras[0][1][0]
+
+
+#: read candump -L logs in batches through the engine's compiled path (False: frame by frame
+#: through ``Engine.on_frame``, the daemon's call; the same results, which the tests check)
+BATCHES = True
+#: the daemon's idle polls are replayed for at most this long after the last input [s]
+IDLE_POLLS_MAX_S = GAP_RESEED_S
 
 #: table value of a frame the daemon receives that is not an input (address claims, say)
 _NOT_AN_INPUT: Any = object()
@@ -423,12 +422,8 @@ def _replay_one(config: ServiceConfig, log_path: Path, csv_path: Path, out_log_p
 
     engine = Engine(config, on_warning=on_warning)
     codec = engine.codec
-    mult = config.service.stale_multiple
-    trackers = {pgn << 8: _Tracker(pgn, mult * codec.input_cycle_time_s.get(pgn,
-                                                                         DEFAULT_PERIOD_S))
-                for pgn in codec.input_pgns}
     tick = min(0.02, 0.2 / config.output.estimate_rate_hz)
-    table, slow_filters = _receive_table(engine, trackers)
+    table, slow_filters = _receive_table(engine, {pgn << 8: pgn for pgn in codec.input_pgns})
 
     reader_cb = None
     if progress is not None:
@@ -475,20 +470,16 @@ def _replay_one(config: ServiceConfig, log_path: Path, csv_path: Path, out_log_p
                     for r in reps:
                         series.add(r)
 
-        it = iter(reader)
-        head = next(it, None)
-        if head is not None:
-            first_t = last_t = head[0]
-            if reader.format.startswith("candump") and reader.channels:
-                channel = reader.channels[0]
-            it = itertools.chain((head,), it)
-        t_poll = math.inf  # bus time of the last input frame (none yet)
+        t_poll = math.inf  # the engine's bus clock after the last input frame (none yet)
         next_idle = math.inf  # when the daemon's receive timeout would make it poll
         k_idle = 1
 
         def idle_polls(until: float) -> None:
-            # the daemon's receive timeout: every tick without a frame, it polls
+            # the daemon's receive timeout: every tick without a frame, it polls; at most
+            # for IDLE_POLLS_MAX_S (a longer silence and a clock step look the same in a
+            # log, and a stray time stamp far ahead must not make millions of polls)
             nonlocal next_idle, k_idle
+            until = min(until, t_poll + IDLE_POLLS_MAX_S)
             while next_idle < until:
                 out = poll(next_idle)
                 if out:
@@ -496,7 +487,16 @@ def _replay_one(config: ServiceConfig, log_path: Path, csv_path: Path, out_log_p
                 k_idle += 1
                 next_idle = t_poll + k_idle * tick
 
-        for t, arb, data, ext, rtr, err, fd in it:
+        def settle() -> None:
+            # after an input frame the daemon's idle timer starts again from its bus clock
+            nonlocal t_poll, next_idle, k_idle
+            t_poll = engine.bus_time_s
+            next_idle = t_poll + tick if t_poll > -math.inf else math.inf
+            k_idle = 1
+
+        def one(t: float, arb: int, data: bytes, ext: bool, rtr: bool, err: bool,
+                fd: bool) -> None:
+            """One frame as the daemon receives it (through its receive filter)."""
             tr = table.get(arb & PGN_ID_MASK)
             if tr is None and slow_filters:
                 for mask, ids in slow_filters:
@@ -513,32 +513,69 @@ def _replay_one(config: ServiceConfig, log_path: Path, csv_path: Path, out_log_p
                 if err:
                     on_frame(arb, data, t, is_extended=ext, is_remote=rtr, is_error=True,
                              is_fd=fd)
-                continue
+                return
             if t > next_idle:
                 idle_polls(t)
             if merge_inputs:
                 write_log(format_candump_line(t, arb, data, ext, rtr, err, fd, channel))
-            d0 = st.decoded
             on_frame(arb, data, t, ext, rtr, err, fd)
-            if st.decoded != d0 and tr is not _NOT_AN_INPUT:
-                if tr.frames:
-                    g = t - tr.last
-                    if g > tr.longest or g > tr.limit:
-                        tr.gap(tr.last, t)
-                else:
-                    tr.first = t
-                tr.frames += 1
-                tr.last = t
             nxt = engine.next_poll_s
             if not nxt - POLL_CLOCK_BACK_S <= t < nxt:  # else poll() would return []
                 out = poll(t)
                 if out:
                     emit(out)
-            t_poll = t
-            next_idle = t + tick
-            k_idle = 1
-        if head is not None:
-            last_t = t
+            settle()
+
+        def inputs(t, arb, length, payload) -> None:
+            """Ordinary 29-bit data frames that pass the receive filter, in order: the
+            engine's compiled path between the polls, the same steps as ``one`` each."""
+            k, n = 0, t.shape[0]
+            while k < n:
+                if t[k] > next_idle:
+                    idle_polls(float(t[k]))
+                k, why = engine.ingest(t, arb, length, payload, k, polls=True, idle_s=tick)
+                settle()
+                if why == IDLE:
+                    continue
+                tf = float(t[k - 1])
+                nxt = engine.next_poll_s
+                if not nxt - POLL_CLOCK_BACK_S <= tf < nxt:
+                    out = poll(tf)
+                    if out:
+                        emit(out)
+
+        batched = BATCHES and reader.format == "candump" and not merge_inputs \
+            and not slow_filters
+        if batched:
+            keys = np.array(sorted(table), dtype=np.uint32)
+            for batch in reader.batches():
+                if not len(batch.t) and not batch.extras:
+                    continue
+                if first_t != first_t:
+                    first_t = _first_time(batch)
+                    if reader.channels:
+                        channel = reader.channels[0]
+                keep = batch.ext & np.isin(batch.arb & PGN_ID_MASK, keys)
+                start = 0
+                for pos, fr in batch.extras + [(len(batch.t), None)]:
+                    sel = np.flatnonzero(keep[start:pos]) + start
+                    if len(sel):
+                        inputs(batch.t[sel], batch.arb[sel], batch.length[sel],
+                               batch.payload[sel])
+                    if fr is not None:
+                        one(*fr)
+                        last_t = fr[0]
+                    start = pos
+                if len(batch.t) and (not batch.extras or batch.extras[-1][0] < len(batch.t)):
+                    last_t = float(batch.t[-1])
+        else:
+            for fr in reader:
+                if first_t != first_t:
+                    first_t = fr[0]
+                    if reader.format.startswith("candump") and reader.channels:
+                        channel = reader.channels[0]
+                one(*fr)
+                last_t = fr[0]
     frames = reader.frames
     # counters: frames the filter kept away from the engine count as ignored
     stats = st.as_dict()
@@ -546,7 +583,9 @@ def _replay_one(config: ServiceConfig, log_path: Path, csv_path: Path, out_log_p
     used = _used_pgns(config)
     t0 = first_t if frames else 0.0
     t1 = last_t if frames else 0.0
-    inputs = tuple(trackers[pgn << 8].result(INPUT_NAMES.get(pgn, str(pgn)), pgn in used, t0, t1)
+    presence = engine.presence()
+    inputs = tuple(_presence(INPUT_NAMES.get(pgn, str(pgn)), pgn, pgn in used,
+                             presence[pgn], engine.stale_time_s(pgn), t0, t1)
                    for pgn in sorted(codec.input_pgns, key=lambda p: (p not in used,
                                                                       INPUT_NAMES.get(p, ""))))
     warnings = []
