@@ -383,6 +383,20 @@ class Engine:
         self._one_arb = np.zeros(1, dtype=np.uint32)
         self._one_len = np.zeros(1, dtype=np.uint8)
         self._one_pay = np.zeros(1, dtype=np.uint64)
+        self._load_compiled()
+
+    def _load_compiled(self) -> None:
+        """Load (or compile) the compiled path's functions now, on copies of the state, so
+        that the first frame does not wait for them (seconds on a slow gateway)."""
+        clk, si, sf, sp, cnt = (a.copy() for a in (self._clk, self._si, self._sf, self._sp,
+                                                   self._cnt))
+        K.admit(clk, si, sf, sp, cnt, 0, 0x18FEF100, 0.0, np.uint64(0), 8)
+        K.step_rows(self._kind, self._states.copy(), self._prm, self._gains, 0.0,
+                    self._m.copy(), np.zeros_like(self._active))
+        K.ingest(self._kind, self._states.copy(), self._prm, self._gains, self._m.copy(),
+                 np.zeros_like(self._active), clk, si, sf, sp, cnt, self._fi, self._ff,
+                 self._wr, self._wf, self._ws.copy(), self._one_t[:0], self._one_arb[:0],
+                 self._one_len[:0], self._one_pay[:0], 0, math.inf, math.inf)
 
     _v = _state_property(K.C_V)
     _t_v = _state_property(K.C_T_V)
