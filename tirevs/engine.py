@@ -374,10 +374,17 @@ class Engine:
             else:
                 role = K.ROLE_OTHER
             si[K.I_ROLE] = role
+            # the fields whose not-available values count (na_values): those the estimators
+            # use (wheel speeds: set per route below; speed, torque, gear: the first; EBC2's
+            # record: all)
+            si[K.I_USED] = 0 if role in (K.ROLE_OTHER, K.ROLE_WHEELS) else \
+                (1 << len(fields)) - 1 if role == K.ROLE_PYTHON else 1
         self._wr = np.full((n, 2), -1, dtype=np.int64)
         self._wf = np.array([wh.cfg.brake_radius_m for wh in self._wheels])
         for wh, fld in self._speed_routes.get(PGN_HRW, []):
             self._wr[wh.index] = (self._slot[PGN_HRW], HrwFrame.VALUE_FIELDS.index(fld))
+            if self._si[self._slot[PGN_HRW], K.I_ROLE] == K.ROLE_WHEELS:
+                self._si[self._slot[PGN_HRW], K.I_USED] |= 1 << int(self._wr[wh.index, 1])
         # one frame for the daemon's calls
         self._one_t = np.zeros(1)
         self._one_arb = np.zeros(1, dtype=np.uint32)
@@ -522,8 +529,8 @@ class Engine:
         pgn = rec.pgn
         if not self._admit(arbitration_id, data, t_s, pgn):
             return
-        if rec.na_mask or rec.error_mask:
-            st.na_values += bin(rec.na_mask | rec.error_mask).count("1")
+        st.na_values += K.count_na(np.uint64(int.from_bytes(data[:8], "little")), self._fi,
+                                   self._si, self._slot[pgn])
         if pgn == self._v_pgn:
             v = getattr(rec, self._v_field)
             if v == v:

@@ -58,7 +58,8 @@ I_PIN = 4         #: source address pinned by the config (-1: none)
 I_NFIELDS = 5     #: raw fields in the field table
 I_AUX = 6         #: EEC1: index of SPN 4154's fraction field (-1: none)
 I_LAST_LEN = 7    #: data length of the last frame used
-N_SI = 8
+I_USED = 8        #: bit f set: the estimators use field f (its not-available values count)
+N_SI = 9
 # float64 array ``sf`` [slot, column]
 F_LAST_T = 0      #: time of the last frame used (-inf: none)
 F_STALE = 1       #: stale time [s]
@@ -214,6 +215,18 @@ def _raw(payload, fi, slot, f):
     return raw, raw <= fi[slot, f, 2]
 
 
+@njit(cache=True)
+def count_na(payload, fi, si, slot):
+    """How many of the fields the estimators use are not available (or error) in a slot's
+    payload (``na_values``)."""
+    used = si[slot, I_USED]
+    n = 0
+    for f in range(si[slot, I_NFIELDS]):
+        if used >> f & 1 and not _raw(payload, fi, slot, f)[1]:
+            n += 1
+    return n
+
+
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def ingest(kind, states, prm, g, m, active, clk, si, sf, sp, cnt, fi, ff, wr, wf, ws,
            t_in, arb_in, len_in, pay_in, k0, poll_at, idle_s):
@@ -255,7 +268,10 @@ def ingest(kind, states, prm, g, m, active, clk, si, sf, sp, cnt, fi, ff, wr, wf
             cnt[N_FRAMES] -= 1  # the engine takes it from here
             return k, TIME_JUMP
         k += 1
-        role = si[slot, I_ROLE] if verdict == ADMIT else -1
+        role = -1
+        if verdict == ADMIT:
+            role = si[slot, I_ROLE]
+            cnt[N_NA] += count_na(payload, fi, si, slot)
         step = False
         if role == ROLE_WHEELS:
             m[:, :] = np.nan
@@ -270,17 +286,9 @@ def ingest(kind, states, prm, g, m, active, clk, si, sf, sp, cnt, fi, ff, wr, wf
                     ws[i, 1] = t
                     m[1, i] = w
                     step = True
-                else:
-                    cnt[N_NA] += 1
-        elif role == ROLE_OTHER:  # an input no estimate uses: its values are only checked
-            for f in range(si[slot, I_NFIELDS]):
-                if not _raw(payload, fi, slot, f)[1]:
-                    cnt[N_NA] += 1
-        elif role >= 0:  # a single value: speed, torque or gear
+        elif role > ROLE_WHEELS:  # a single value: speed, torque or gear
             raw, ok = _raw(payload, fi, slot, 0)
-            if not ok:
-                cnt[N_NA] += 1
-            else:
+            if ok:
                 x = raw * ff[slot, 0, 0] + ff[slot, 0, 1]
                 if role == ROLE_SPEED:
                     clk[C_V] = x

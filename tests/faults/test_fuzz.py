@@ -16,11 +16,10 @@ def test_random_frames(seed):
     assert_sound(out)
     h = out.health
     assert h["rejected"] > 0 and h["queue_drops"] == 0
-    # frames received = counted: decoded (some then dropped as bursts), ignored or rejected
-    # for a reason of the codec; none vanishes
-    codec_rejects = sum(v for k, v in h["rejected_by_reason"].items()
-                        if k not in ("BURST", "DUPLICATE", "BAD_TIMESTAMP"))
-    assert h["decoded"] + h["ignored"] + codec_rejects == h["frames"] == h["frames_read"]
+    # frames received = counted once: used (decoded), ignored, or rejected for one reason
+    # (the codec's, or the engine's checks: bursts, another sender, time stamps); none
+    # vanishes
+    assert h["decoded"] + h["ignored"] + h["rejected"] == h["frames"] == h["frames_read"]
     # random payloads under our input ids are data to the engine: the estimators may
     # diverge, are reset and recover once the fuzz stops
     assert out.windows[0].recovery_s < 3.0
