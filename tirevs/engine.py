@@ -6,11 +6,15 @@ and :meth:`Engine.poll` to collect the frames due for sending; replay calls the 
 methods in log order with the log's time stamps. A live bus and a replayed log therefore
 give the same estimates.
 
-Per frame: the codec decodes it (bad frames are counted by reason, unknown identifiers
-ignored); the values update the input state (wheel speed -> ``omega = speed /
-brake_radius_m``, vehicle speed, wheel torque from EEC1's percent torque and ETC2's gear
-ratio); each affected wheel's estimator gets a :class:`~tirevs.datatypes.Sample` with the
-values the frame carried. An estimate is stale when one of its inputs is older than
+Per frame: the frame is checked (:meth:`Engine._admit`: time stamps, one sender per input
+PGN, repeats) and decoded (bad frames are counted by reason, unknown identifiers ignored);
+the values update the input state (wheel speed -> ``omega = speed / brake_radius_m``,
+vehicle speed, wheel torque from EEC1's percent torque and ETC2's gear ratio); each affected
+wheel's estimator is stepped with the values the frame carried. For ordinary data frames all
+of this is one compiled call (:mod:`tirevs.ingest`), which :meth:`Engine.ingest` also makes
+for many frames at once (replay's batches, the same code); the rest (frames that are not
+ordinary data frames, address claims, a wheel's first start, a clock step, a divergence)
+goes through the codec's records in Python, on the same state arrays. An estimate is stale when one of its inputs is older than
 ``stale_multiple`` times its period; stale or invalid estimates go out as "not available".
 A diverged estimator (non-finite or outside physical bounds) is reset and flagged.
 """
