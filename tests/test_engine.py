@@ -284,3 +284,62 @@ def test_repeated_events_are_logged_rate_limited(caplog):
     lines = [r.getMessage() for r in caplog.records]
     assert lines == ["clock jumped at 0.000",
                      "clock jumped at 21.000 (999 more since the last such line, not logged)"]
+
+
+def _per_frame(engine, frames):
+    """Frame by frame as the daemon calls the engine: on_frame, then poll when due."""
+    out = []
+    for t, arb, data in frames:
+        engine.on_frame(arb, data, t)
+        if not engine.next_poll_s - 1.0 <= t < engine.next_poll_s:
+            out.extend(engine.poll(t))
+    return out
+
+
+def _batched(engine, frames):
+    """The same frames through Engine.ingest in one run of arrays, polling where it stops."""
+    from tirevs.ingest import POLL
+    t = np.array([f[0] for f in frames])
+    arb = np.array([f[1] for f in frames], dtype=np.uint32)
+    length = np.array([len(f[2]) for f in frames], dtype=np.uint8)
+    payload = np.array([int.from_bytes(f[2], "little") for f in frames], dtype=np.uint64)
+    out, k = [], 0
+    while k < len(frames):
+        k, why = engine.ingest(t, arb, length, payload, k, polls=True)
+        if why == POLL:
+            out.extend(engine.poll(float(t[k - 1])))
+    return out
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_batches_equal_frame_by_frame(paper_scenario, config, seed):
+    """Engine.ingest over arrays gives the frames, states and counters of on_frame one
+    frame at a time, on traffic with every case the compiled path hands back to Python."""
+    rng = np.random.default_rng(seed)
+    sc = short(paper_scenario, duration_s=20.0, period_s=0.02)
+    frames = []
+    for k, (t, arb, data) in enumerate(frames_from_sim(simulate(sc))):
+        r = rng.random()
+        if 5.0 + seed < t < 6.0 + seed and arb >> 8 & 0xFFFF == 0xFE6E:
+            data = (b"\x00\xfa", b"\x00\x00")[k % 2] * 4  # 250 km/h, 0: a divergence
+        frames.append((t, arb, data))
+        if r < 0.02:  # another sender
+            frames.append((t + 1e-4, arb & ~0xFF | 0x4C, rng.bytes(8)))
+        elif r < 0.035:
+            frames.append((t + 1e-4, 0x18EAFF00, b"\x00\xee\x00"))  # a request: Python
+        elif r < 0.04:
+            frames.append((t, arb, data))  # a duplicate
+        elif r < 0.042:
+            frames.append((t + rng.choice([-100.0, 1e5]), arb, data))  # a stray stamp
+        elif r < 0.045:
+            frames.append((t, arb, data[:3]))  # short
+    half = len(frames) // 2  # the clock steps back 40 s in the second half
+    frames = frames[:half] + [(t - 40.0, a, d) for t, a, d in frames[half:]]
+    one, many = Engine(config), Engine(config)
+    out_one, out_many = _per_frame(one, frames), _batched(many, frames)
+    assert [(f.t_s, f.arbitration_id, f.data) for f in out_many] == \
+        [(f.t_s, f.arbitration_id, f.data) for f in out_one]
+    assert many.stats.as_dict() == one.stats.as_dict()
+    np.testing.assert_array_equal(many._states, one._states)
+    st = one.stats
+    assert st.resets > 0 and st.time_jumps > 0 and st.rejected["FOREIGN_SOURCE"] > 0

@@ -459,7 +459,10 @@ class Engine:
             if why == K.DONE or why == K.POLL or why == K.IDLE:
                 return k, why
             if why == K.DIVERGED:
-                self._diverged(float(t[k - 1]))
+                tk = float(t[k - 1])
+                self._diverged(tk)
+                if polls and not self.next_poll_s - POLL_CLOCK_BACK_S <= tk < self.next_poll_s:
+                    return k, K.POLL  # as after any frame
                 check_idle = True
                 continue
             # the frame k is the engine's Python's (a clock step, a wheel to start, EBC2)
