@@ -377,34 +377,12 @@ class LogReader:
 
     # ------------------------------------------------------------------ iteration
     def __iter__(self) -> Iterator[Frame]:
-        if self._used:
-            raise RuntimeError(f"{self.path}: a LogReader can be iterated only once")
-        self._used = True
-        try:
-            # closed in the finally below: the generator may stop anywhere
-            self._raw = open(self.path, "rb")  # noqa: SIM115
-        except OSError as exc:
-            raise LogFormatError(f"{self.path}: cannot read: {exc.strerror or exc}") from None
-        stream: IO[bytes] = gzip.GzipFile(fileobj=self._raw, mode="rb") \
-            if self.compressed else self._raw
-        try:
-            if self.format == "candump":
-                yield from self._candump(stream)
-            elif self.format.startswith("candump-screen"):
-                yield from self._screen(stream, self.format == "candump-screen-delta")
-            else:
-                yield from self._python_can(stream)
-        except (OSError, EOFError, zlib.error) as exc:
-            # a truncated .gz or a read error: keep what was read, say where it stopped
-            self.stopped_early = True
-            self._bad(self.lines + 1 if self.format.startswith("candump") else None,
-                      f"read error, stopped: {exc}")
-        finally:
-            if stream is not self._raw:
-                stream.close()
-            self._raw.close()
-            if self.progress is not None:
-                self.progress(self)
+        if self.format == "candump":
+            return self._reading(self._candump)
+        if self.format.startswith("candump-screen"):
+            delta = self.format == "candump-screen-delta"
+            return self._reading(lambda stream: self._screen(stream, delta))
+        return self._reading(self._python_can)
 
     def batches(self) -> Iterator[FrameBatch]:
         """The frames of a ``candump -L`` log as :class:`~tirevs.fastlog.FrameBatch` es, one
@@ -423,32 +401,35 @@ class LogReader:
             raise ValueError(f"{self.path}: batches() reads only the candump format, not "
                              f"{self.format!r}; iterate the reader for its frames")
         from tirevs.fastlog import candump_batches  # imports numba: only when asked for
+        return self._reading(lambda stream: candump_batches(self, stream))
 
-        def run() -> Iterator[FrameBatch]:
-            # the frame of __iter__ around the fast candump reader
-            if self._used:
-                raise RuntimeError(f"{self.path}: a LogReader can be iterated only once")
-            self._used = True
-            try:
-                self._raw = open(self.path, "rb")  # noqa: SIM115
-            except OSError as exc:
-                raise LogFormatError(f"{self.path}: cannot read: {exc.strerror or exc}"
-                                     ) from None
-            stream: IO[bytes] = gzip.GzipFile(fileobj=self._raw, mode="rb") \
-                if self.compressed else self._raw
-            try:
-                yield from candump_batches(self, stream)
-            except (OSError, EOFError, zlib.error) as exc:
-                self.stopped_early = True
-                self._bad(self.lines + 1, f"read error, stopped: {exc}")
-            finally:
-                if stream is not self._raw:
-                    stream.close()
-                self._raw.close()
-                if self.progress is not None:
-                    self.progress(self)
-
-        return run()
+    def _reading(self, body: Callable[[IO[bytes]], Iterator[Any]]) -> Iterator[Any]:
+        """What ``body(stream)`` yields from the opened (and decompressed) file, once per
+        reader (a generator: nothing happens before the first item is asked for); a read
+        error or a truncated .gz ends it, counted as a malformed line."""
+        if self._used:
+            raise RuntimeError(f"{self.path}: a LogReader can be iterated only once")
+        self._used = True
+        try:
+            # closed in the finally below: the generator may stop anywhere
+            self._raw = open(self.path, "rb")  # noqa: SIM115
+        except OSError as exc:
+            raise LogFormatError(f"{self.path}: cannot read: {exc.strerror or exc}") from None
+        raw = self._raw
+        stream: IO[bytes] = gzip.GzipFile(fileobj=raw, mode="rb") if self.compressed else raw
+        try:
+            yield from body(stream)
+        except (OSError, EOFError, zlib.error) as exc:
+            # a truncated .gz or a read error: keep what was read, say where it stopped
+            self.stopped_early = True
+            self._bad(self.lines + 1 if self.format.startswith("candump") else None,
+                      f"read error, stopped: {exc}")
+        finally:
+            if stream is not raw:
+                stream.close()
+            raw.close()
+            if self.progress is not None:
+                self.progress(self)
 
     def _chunks(self, stream: IO[bytes]) -> Iterator[list[bytes]]:
         """Lists of whole lines, about a megabyte at a time (``read1``: a damaged .gz gives
