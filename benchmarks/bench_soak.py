@@ -58,6 +58,7 @@ except ImportError:  # not installed: run from the source tree
 sys.path.insert(0, str(ROOT / "tests"))
 
 from faults.outputs import EST_OK, OutputChecker  # noqa: E402
+from faults.scenarios import random_frame  # noqa: E402
 from tirevs.bussim import BusSimulator  # noqa: E402
 from tirevs.config import load_service_config  # noqa: E402
 from tirevs.engine import Engine  # noqa: E402
@@ -68,8 +69,6 @@ SCENARIO = ROOT / "configs" / "scenarios" / "nominal-10min.yaml"
 #: one hour of the drive cycle: (t [s], v [m/s]), interpolated, repeated
 CYCLE = ((0.0, 14.0), (600.0, 14.0), (900.0, 20.0), (1500.0, 20.0), (1800.0, 10.0),
          (2400.0, 10.0), (2700.0, 17.0), (3300.0, 17.0), (3600.0, 14.0))
-INPUT_PGNS = (0xFE6E, 0xFEBF, 0xFEF1, 0xFEE8, 0xF004, 0xF005)
-OUR_SA = 0x33
 INPUT_FUZZ_S = 10.0  #: seconds of input-id fuzz at the start of every hour (after the first)
 INPUT_FUZZ_HZ = 20.0
 
@@ -134,26 +133,10 @@ class Fuzz:
         return out
 
     def _random(self, t: float, *, inputs: bool) -> tuple:
-        rng = self.rng
-        if inputs:
-            sa = rng.randrange(255)
-            sa += sa >= OUR_SA  # never our own address (an address conflict)
-            arb, ext = rng.randrange(8) << 26 | rng.choice(INPUT_PGNS) << 8 | sa, True
-        elif rng.random() < 0.1:
-            arb, ext = rng.randrange(0x800), False
-        else:
-            arb, ext = rng.randrange(1 << 29), True
-            if arb & 0xFF == OUR_SA:
-                arb ^= 1
-        k = rng.random()
-        if k < 0.05:
-            return (t, arb, b"", ext, True, False, False)
-        if k < 0.07:
-            return (t, arb, rng.randbytes(8), ext, False, True, False)
-        if k < 0.10:
-            return (t, arb, rng.randbytes(rng.choice((12, 16, 24, 32, 48, 64))), ext, False,
-                    False, True)
-        return (t, arb, rng.randbytes(rng.randrange(9)), ext, False, False, False)
+        """The fault suite's random frame, as the engine's arguments."""
+        m = random_frame(self.rng, t, input_ids=inputs)
+        return (t, m.arbitration_id, bytes(m.data), m.is_extended_id, m.is_remote_frame,
+                m.is_error_frame, m.is_fd)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -441,6 +441,22 @@ def max_stable_step_s(params: ModelParams | np.ndarray, v_mps: float) -> float:
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def _stage(f, v, dv, omega, db, temp, dc, m, uk, t_amb, t0_temp, p0, prm, b_out, c_out):
+    """One RK4 stage of every wheel at ``state + f * slope``: the wheels' omega and
+    temperature slopes into ``b_out``, ``c_out``; returns the vehicle acceleration averaged
+    over the wheels (the pressure follows the stage's temperature at air fraction ``m``)."""
+    nw = omega.shape[0]
+    acc = 0.0
+    for k in range(nw):
+        tk = temp[k] + f * dc[k]
+        pk = model.ideal_gas_pressure(tk, t0_temp, p0) * m[k]
+        a, b_out[k], c_out[k] = model.derivatives(v + f * dv, omega[k] + f * db[k], tk, pk,
+                                                  uk[k], t_amb, prm)
+        acc += a
+    return acc / nw
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def _truck_kernel(prm, state, omega, temp, driven, events, consts, pts, interp, ctrl, j0, n,
                   fb_steps, fb_z, rec):
     """Integrate ``n`` steps from step ``j0``; ``rec[i]`` gets the state at step ``j0 + i``.
@@ -521,27 +537,12 @@ def _truck_kernel(prm, state, omega, temp, driven, events, consts, pts, interp, 
             a, b1[k], c1[k] = model.derivatives(v, omega[k], temp[k], p[k], uk[k], t_amb, prm)
             dv1 += a
         dv1 /= nw
-        dv2 = 0.0
-        for k in range(nw):
-            p2 = model.ideal_gas_pressure(temp[k] + 0.5 * h * c1[k], t0_temp, p0) * m_mid[k]
-            a, b2[k], c2[k] = model.derivatives(v + 0.5 * h * dv1, omega[k] + 0.5 * h * b1[k],
-                                                temp[k] + 0.5 * h * c1[k], p2, uk[k], t_amb, prm)
-            dv2 += a
-        dv2 /= nw
-        dv3 = 0.0
-        for k in range(nw):
-            p3 = model.ideal_gas_pressure(temp[k] + 0.5 * h * c2[k], t0_temp, p0) * m_mid[k]
-            a, b3[k], c3[k] = model.derivatives(v + 0.5 * h * dv2, omega[k] + 0.5 * h * b2[k],
-                                                temp[k] + 0.5 * h * c2[k], p3, uk[k], t_amb, prm)
-            dv3 += a
-        dv3 /= nw
-        dv4 = 0.0
-        for k in range(nw):
-            p4 = model.ideal_gas_pressure(temp[k] + h * c3[k], t0_temp, p0) * m_end[k]
-            a, b4[k], c4[k] = model.derivatives(v + h * dv3, omega[k] + h * b3[k],
-                                                temp[k] + h * c3[k], p4, uk[k], t_amb, prm)
-            dv4 += a
-        dv4 /= nw
+        dv2 = _stage(0.5 * h, v, dv1, omega, b1, temp, c1, m_mid, uk, t_amb, t0_temp, p0,
+                     prm, b2, c2)
+        dv3 = _stage(0.5 * h, v, dv2, omega, b2, temp, c2, m_mid, uk, t_amb, t0_temp, p0,
+                     prm, b3, c3)
+        dv4 = _stage(h, v, dv3, omega, b3, temp, c3, m_end, uk, t_amb, t0_temp, p0, prm,
+                     b4, c4)
         v += h / 6.0 * (dv1 + 2.0 * dv2 + 2.0 * dv3 + dv4)
         for k in range(nw):
             omega[k] += h / 6.0 * (b1[k] + 2.0 * b2[k] + 2.0 * b3[k] + b4[k])

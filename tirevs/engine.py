@@ -14,9 +14,10 @@ wheel's estimator is stepped with the values the frame carried. For ordinary dat
 of this is one compiled call (:mod:`tirevs.ingest`), which :meth:`Engine.ingest` also makes
 for many frames at once (replay's batches, the same code); the rest (frames that are not
 ordinary data frames, address claims, a wheel's first start, a clock step, a divergence)
-goes through the codec's records in Python, on the same state arrays. An estimate is stale when one of its inputs is older than
-``stale_multiple`` times its period; stale or invalid estimates go out as "not available".
-A diverged estimator (non-finite or outside physical bounds) is reset and flagged.
+goes through the codec's records in Python, on the same state arrays. An estimate is
+stale when one of its inputs is older than ``stale_multiple`` times its period; stale or
+invalid estimates go out as "not available". A diverged estimator (non-finite or outside
+physical bounds) is reset and flagged.
 """
 
 from __future__ import annotations
@@ -86,6 +87,8 @@ class _EventLog:
             msg += f" ({self.skipped} more since the last such line, not logged)"
         self.last, self.skipped = t_s, 0
         log.warning(msg, *args)
+
+
 PGN_HRW, PGN_EBC2, PGN_CCVS1, PGN_VDS, PGN_EEC1, PGN_ETC2 = 65134, 65215, 65265, 65256, 61444, 61445
 _PGN_OF = {"HRW": PGN_HRW, "EBC2": PGN_EBC2, "CCVS1": PGN_CCVS1, "VDS": PGN_VDS,
            "EEC1": PGN_EEC1, "ETC2": PGN_ETC2}
@@ -214,7 +217,6 @@ class _Wheel:
         self.resume: WheelCheckpoint | None = None
         self.index = 0
 
-
     @property
     def omega(self) -> float:
         return float(self.ws[0])
@@ -264,8 +266,8 @@ class Engine:
         self.on_warning = on_warning
         cycle = self.codec.input_cycle_time_s
         mult = config.service.stale_multiple
-        self._stale_s = {pgn: mult * cycle.get(pgn, DEFAULT_PERIOD_S) for pgn in
-                         (PGN_HRW, PGN_EBC2, PGN_CCVS1, PGN_VDS, PGN_EEC1, PGN_ETC2)}
+        self._stale_s = {pgn: mult * cycle.get(pgn, DEFAULT_PERIOD_S)
+                         for pgn in self.codec.input_pgns}
         ref_msg, ref_field = config.speed_reference.split(".")
         self._v_pgn = _PGN_OF[ref_msg]
         self._v_field = ref_field
@@ -358,8 +360,7 @@ class Engine:
             si[K.I_PIN] = pinned.get(pgn, -1)
             si[K.I_NFIELDS] = len(fields)
             si[K.I_AUX] = 2 if pgn == PGN_EEC1 and len(fields) > 2 else -1
-            sf[K.F_STALE] = self._stale_s.get(pgn, config.service.stale_multiple
-                                              * cycle.get(pgn, DEFAULT_PERIOD_S))
+            sf[K.F_STALE] = self._stale_s[pgn]
             sf[K.F_MIN_INTERVAL] = BURST_FRACTION * cycle.get(pgn, DEFAULT_PERIOD_S)
             for f, (shift, mask, vmax, _, scale, offset) in enumerate(fields):
                 self._fi[k, f] = (shift, mask, vmax)
@@ -437,13 +438,13 @@ class Engine:
                idle_s: float = math.inf) -> tuple[int, int]:
         """Process ordinary 29-bit data frames ``k, k+1, ...`` (arrays of time stamps,
         identifiers, data lengths and little-endian payloads, as ``on_frame`` would one by
-        one) until all are done or the caller has to poll.
+        one) until all are done or, with ``polls``, the caller has to poll.
 
         Returns ``(k, why)``: ``why`` is ``ingest.DONE`` (``k`` = the number of frames),
-        ``ingest.POLL`` (frame ``k - 1`` made a poll due: its time stamp is at or past
-        ``poll_at``, or more than POLL_CLOCK_BACK_S before it) or ``ingest.IDLE`` (frame
-        ``k`` comes more than ``idle_s`` after frame ``k - 1``; it is not processed yet, and
-        the next call starting at ``k`` processes it)."""
+        ``ingest.POLL`` (with ``polls``: after frame ``k - 1`` :meth:`poll` has frames due,
+        see ``next_poll_s``) or ``ingest.IDLE`` (frame ``k`` comes more than ``idle_s``
+        after :attr:`bus_time_s`; it is not processed yet, and the next call starting at
+        ``k`` processes it)."""
         n = t.shape[0]
         check_idle = False
         while k < n:
@@ -533,11 +534,12 @@ class Engine:
         if isinstance(rec, Rejected):
             st.reject(rec.reason.name)
             return
-        pgn = rec.pgn
-        if not self._admit(arbitration_id, data, t_s, pgn):
+        slot = self._slot[rec.pgn]
+        payload = np.uint64(int.from_bytes(data[:8], "little"))
+        if not self._admit(arbitration_id, payload, min(len(data), 8), t_s, slot):
             return
-        st.na_values += K.count_na(np.uint64(int.from_bytes(data[:8], "little")), self._fi,
-                                   self._si, self._slot[pgn])
+        st.na_values += K.count_na(payload, self._fi, self._si, slot)
+        pgn = rec.pgn
         if pgn == self._v_pgn:
             v = getattr(rec, self._v_field)
             if v == v:
@@ -575,7 +577,8 @@ class Engine:
                 self._gear = rec.gear_ratio
                 self._t_gear = t_s
 
-    def _admit(self, arbitration_id: int, data: bytes, t_s: float, pgn: int) -> bool:
+    def _admit(self, arbitration_id: int, payload: np.uint64, length: int, t_s: float,
+               slot: int) -> bool:
         """Checks of a decoded input frame before it is used: False if it is dropped (and
         counted under ``stats.rejected``). The checks are the compiled path's
         (:func:`tirevs.ingest.admit`), the same for every frame:
@@ -596,10 +599,8 @@ class Engine:
           something is wrong (a bridged duplicate, a babbling node, a fuzzer): such frames
           would count one measurement many times.
         """
-        slot = self._slot[pgn]
-        payload = np.uint64(int.from_bytes(data[:8], "little"))
         args = (self._clk, self._si, self._sf, self._sp, self._cnt, slot, arbitration_id,
-                t_s, payload, min(len(data), 8))
+                t_s, payload, length)
         verdict = K.admit(*args)
         if verdict == K.JUMP:
             self._time_jump(t_s)

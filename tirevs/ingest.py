@@ -210,7 +210,7 @@ def admit(clk, si, sf, sp, cnt, slot, arb, t, payload, length):
 @njit(cache=True)
 def _raw(payload, fi, slot, f):
     """Raw value of field ``f`` of a slot's little-endian payload, and whether it is valid
-    (above the valid range: not available or error)."""
+    (False above the valid range: not available or error)."""
     raw = np.int64(payload >> np.uint64(fi[slot, f, 0])) & fi[slot, f, 1]
     return raw, raw <= fi[slot, f, 2]
 
@@ -238,9 +238,10 @@ def ingest(kind, states, prm, g, m, active, clk, si, sf, sp, cnt, fi, ff, wr, wf
     ``fi`` [slot, field, (shift, mask, valid_max)] and ``ff`` [slot, field, (scale,
     offset)] are the field tables; ``wr`` [wheel, (slot, field)] the wheel-speed routes,
     ``wf`` [wheel] the brake controller's radius, ``ws`` [wheel, (omega, its time)]. After
-    a frame at ``t`` with ``t >= poll_at`` or ``t < poll_at - POLL_CLOCK_BACK_S`` the call returns POLL
-    (the engine's poll has frames due); before a frame that comes more than ``idle_s``
-    after the newest time stamp used, IDLE (the daemon would have polled in between)."""
+    a frame at ``t`` with ``t >= poll_at`` or ``t < poll_at - POLL_CLOCK_BACK_S`` the call
+    returns POLL (the engine's poll has frames due); before a frame that comes more than
+    ``idle_s`` after the newest time stamp used, IDLE (the daemon would have polled in
+    between)."""
     n_slots = si.shape[0]
     n_wheels = states.shape[0]
     k = k0

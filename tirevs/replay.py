@@ -348,20 +348,17 @@ def _csv_text(s: str) -> str:
     return s
 
 
-def _receive_table(engine: Engine, trackers: dict[int, Any]
-                   ) -> tuple[dict[int, Any], list[tuple[int, frozenset[int]]]]:
+def _receive_table(engine: Engine) -> tuple[frozenset[int], list[tuple[int, frozenset[int]]]]:
     """The daemon's receive filters as one lookup on ``arbitration_id & 0x03FFFF00``.
 
-    Returns the table (input PGNs to their tracker, other received PGNs such as address
-    claims to :data:`_NOT_AN_INPUT`) and the filters that do not fit it, as ``(mask,
-    ids)`` groups to test one by one. A filter whose mask lacks at most 8 of the PGN bits
-    (address claims and requests, any destination) is expanded into the table.
+    Returns the keys that pass (the input PGNs, and other received PGNs such as address
+    claims) and the filters that do not fit them, as ``(mask, ids)`` groups to test one by
+    one. A filter whose mask lacks at most 8 of the PGN bits (address claims and requests,
+    any destination) is expanded into keys.
     """
-    filters = engine.can_filters() if hasattr(engine, "can_filters") else \
-        engine.codec.can_filters()
-    table: dict[int, Any] = dict(trackers)
+    keys: set[int] = set()
     slow: dict[int, set[int]] = {}
-    for f in filters:
+    for f in engine.can_filters():
         mask = int(f["can_mask"]) & 0x1FFFFFFF
         ident = int(f["can_id"]) & mask
         free = PGN_ID_MASK & ~mask
@@ -370,9 +367,8 @@ def _receive_table(engine: Engine, trackers: dict[int, Any]
             continue
         bits = [b for b in range(29) if free >> b & 1]
         for combo in range(1 << len(bits)):
-            key = ident | sum(1 << b for k, b in enumerate(bits) if combo >> k & 1)
-            table.setdefault(key, _NOT_AN_INPUT)
-    return table, [(m, frozenset(ids)) for m, ids in slow.items()]
+            keys.add(ident | sum(1 << b for k, b in enumerate(bits) if combo >> k & 1))
+    return frozenset(keys), [(m, frozenset(ids)) for m, ids in slow.items()]
 
 
 def _presence(name: str, pgn: int, used: bool, seen: tuple, limit: float, t0: float,
@@ -394,10 +390,17 @@ def _presence(name: str, pgn: int, used: bool, seen: tuple, limit: float, t0: fl
 
 
 def _first_time(batch: Any) -> float:
-    """The time stamp of a batch's first frame (nan if it has none)."""
-    if batch.extras and batch.extras[0][0] == 0:
+    """The time stamp of a batch's first frame (the batch has one)."""
+    if batch.extras and batch.extras[0][0] == 0 or not len(batch.t):
         return batch.extras[0][1][0]
-    return float(batch.t[0]) if len(batch.t) else batch.extras[0][1][0]
+    return float(batch.t[0])
+
+
+def _last_time(batch: Any) -> float:
+    """The time stamp of a batch's last frame (the batch has one)."""
+    if batch.extras and batch.extras[-1][0] == len(batch.t):
+        return batch.extras[-1][1][0]
+    return float(batch.t[-1])
 
 
 #: read candump -L logs in batches through the engine's compiled path (False: frame by frame
@@ -405,9 +408,6 @@ def _first_time(batch: Any) -> float:
 BATCHES = True
 #: the daemon's idle polls are replayed for at most this long after the last input [s]
 IDLE_POLLS_MAX_S = GAP_RESEED_S
-
-#: table value of a frame the daemon receives that is not an input (address claims, say)
-_NOT_AN_INPUT: Any = object()
 
 
 def _replay_one(config: ServiceConfig, log_path: Path, csv_path: Path, out_log_path: Path, *,
@@ -423,7 +423,7 @@ def _replay_one(config: ServiceConfig, log_path: Path, csv_path: Path, out_log_p
     engine = Engine(config, on_warning=on_warning)
     codec = engine.codec
     tick = min(0.02, 0.2 / config.output.estimate_rate_hz)
-    table, slow_filters = _receive_table(engine, {pgn << 8: pgn for pgn in codec.input_pgns})
+    received, slow_filters = _receive_table(engine)
 
     reader_cb = None
     if progress is not None:
@@ -497,13 +497,9 @@ def _replay_one(config: ServiceConfig, log_path: Path, csv_path: Path, out_log_p
         def one(t: float, arb: int, data: bytes, ext: bool, rtr: bool, err: bool,
                 fd: bool) -> None:
             """One frame as the daemon receives it (through its receive filter)."""
-            tr = table.get(arb & PGN_ID_MASK)
-            if tr is None and slow_filters:
-                for mask, ids in slow_filters:
-                    if arb & mask in ids:
-                        tr = _NOT_AN_INPUT
-                        break
-            if tr is None or not ext:  # the filters are for 29-bit identifiers
+            passes = arb & PGN_ID_MASK in received or bool(slow_filters) and any(
+                arb & mask in ids for mask, ids in slow_filters)
+            if not passes or not ext:  # the filters are for 29-bit identifiers
                 # not an input: the daemon's receive filter drops it; error frames are
                 # only counted
                 if merge_inputs:
@@ -526,7 +522,7 @@ def _replay_one(config: ServiceConfig, log_path: Path, csv_path: Path, out_log_p
                     emit(out)
             settle()
 
-        def inputs(t, arb, length, payload) -> None:
+        def ingest_inputs(t, arb, length, payload) -> None:
             """Ordinary 29-bit data frames that pass the receive filter, in order: the
             engine's compiled path between the polls, the same steps as ``one`` each."""
             k, n = 0, t.shape[0]
@@ -547,7 +543,7 @@ def _replay_one(config: ServiceConfig, log_path: Path, csv_path: Path, out_log_p
         batched = BATCHES and reader.format == "candump" and not merge_inputs \
             and not slow_filters
         if batched:
-            keys = np.array(sorted(table), dtype=np.uint32)
+            keys = np.array(sorted(received), dtype=np.uint32)
             for batch in reader.batches():
                 if not len(batch.t) and not batch.extras:
                     continue
@@ -560,14 +556,12 @@ def _replay_one(config: ServiceConfig, log_path: Path, csv_path: Path, out_log_p
                 for pos, fr in batch.extras + [(len(batch.t), None)]:
                     sel = np.flatnonzero(keep[start:pos]) + start
                     if len(sel):
-                        inputs(batch.t[sel], batch.arb[sel], batch.length[sel],
+                        ingest_inputs(batch.t[sel], batch.arb[sel], batch.length[sel],
                                batch.payload[sel])
                     if fr is not None:
                         one(*fr)
-                        last_t = fr[0]
                     start = pos
-                if len(batch.t) and (not batch.extras or batch.extras[-1][0] < len(batch.t)):
-                    last_t = float(batch.t[-1])
+                last_t = _last_time(batch)
         else:
             for fr in reader:
                 if first_t != first_t:
