@@ -45,6 +45,8 @@ _WALL = [re.compile(rb"replayed in [0-9.]+ s \([0-9,]+ frames/s\)"),
          re.compile(rb"elapsed [0-9.]+ s"),
          # logging's time stamp at the start of a stderr line
          re.compile(rb"(?m)^[0-9]{4}-[0-9]{2}-[0-9]{2} [0-9:,]+ ")]
+#: the logger's name (the module's, which a move of the module changes) to one word
+_LOGGER = re.compile(rb"(?m)^(<wall>)?([A-Z]+) tirevs[A-Za-z0-9_.]*: ")
 
 
 def _tirevs(args: list[str], cwd: Path, stdout_name: str | None = None) -> None:
@@ -57,6 +59,7 @@ def _tirevs(args: list[str], cwd: Path, stdout_name: str | None = None) -> None:
         text = done.stdout + b"--- stderr\n" + done.stderr
         for pat in _WALL:
             text = pat.sub(b"<wall>", text)
+        text = _LOGGER.sub(rb"\1\2 tirevs: ", text)
         (cwd / stdout_name).write_bytes(text + f"exit {done.returncode}\n".encode())
 
 
