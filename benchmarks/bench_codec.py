@@ -24,10 +24,10 @@ import cantools
 
 ROOT = Path(__file__).resolve().parents[1]
 try:
-    import tirevs.codec as codec_module
+    import tirevs.j1939.codec as codec_module
 except ImportError:  # not installed: run from the source tree
     sys.path.insert(0, str(ROOT))
-    import tirevs.codec as codec_module
+    import tirevs.j1939.codec as codec_module
 
 INPUTS = ROOT / "dbc" / "tirevs-inputs.dbc"
 OUTPUTS = ROOT / "dbc" / "tirevs-outputs.dbc"

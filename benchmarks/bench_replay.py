@@ -14,9 +14,9 @@ Then it prints, in frames per second of the same file:
 
 * python-can: ``can.LogReader`` (``CanutilsLogReader``) merely iterating the file, the
   baseline;
-* tirevs reader: :func:`tirevs.canlog.open_log` iterating the file as tuples, and its
+* tirevs reader: :func:`tirevs.logs.reader.open_log` iterating the file as tuples, and its
   ``batches()`` (the compiled reader replay uses: arrays per chunk);
-* tirevs replay: :func:`tirevs.replay.replay` end to end (reader, engine, estimates CSV and
+* tirevs replay: :func:`tirevs.replay.replay.replay` end to end (reader, engine, estimates CSV and
   ``candump -L`` output);
 
 and the ratio replay / python-can, whose target is at least 1.0; also the engine called
@@ -42,9 +42,9 @@ try:
 except ImportError:  # not installed: run from the source tree
     sys.path.insert(0, str(ROOT))
 
-from tirevs.canlog import open_log
+from tirevs.logs.reader import open_log
 from tirevs.config import load_service_config
-from tirevs.replay import replay
+from tirevs.replay.replay import replay
 
 CONFIG = ROOT / "configs" / "paper-truck-virtual.yaml"
 T0 = 1700000000.0
@@ -143,8 +143,8 @@ def make_log(path: Path, minutes: float = 60.0, seed: int = 1) -> int:
 def engine_only(config, log: Path) -> tuple[list, callable]:
     """The input frames of the log, pre-read, and a run of the bare engine over them
     (``on_frame`` then ``poll`` per frame, nothing written): the floor of any replay."""
-    from tirevs.codec import PGN_ID_MASK
-    from tirevs.engine import Engine
+    from tirevs.j1939.codec import PGN_ID_MASK
+    from tirevs.engine.engine import Engine
 
     keys = {pgn << 8 for pgn in Engine(config).codec.input_pgns}
     frames = [f for f in open_log(log) if f[1] & PGN_ID_MASK in keys]

@@ -17,10 +17,10 @@ import time
 
 import numpy as np
 
-from tirevs import simulator
-from tirevs.observers import ESTIMATORS, make_estimator
-from tirevs.reproduce import reproduce
-from tirevs.simulator import PAPER_SCENARIO, load_scenario, simulate
+from tirevs.sim import simulator
+from tirevs.estimators import ESTIMATORS, make_estimator
+from tirevs.paper.reproduce import reproduce
+from tirevs.sim.simulator import PAPER_SCENARIO, load_scenario, simulate
 
 
 def best_of(fn, n=3):

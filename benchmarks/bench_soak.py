@@ -9,7 +9,7 @@ call, some 60 MB, and the first chunks of the simulation are allocated).
 
 What runs
 ---------
-The daemon's per-frame path itself, :class:`tirevs.engine.Engine`, fed directly in one
+The daemon's per-frame path itself, :class:`tirevs.engine.engine.Engine`, fed directly in one
 process: ``on_frame`` for every frame, ``poll`` after every frame and ``report`` after each
 poll that sent frames, as the service's observer thread does. Not the :class:`Service` on the
 virtual bus: there the sender, python-can's virtual bus (a deep copy of every frame per
@@ -20,7 +20,7 @@ against the real service. Here the engine sees about a hundred thousand frames p
 and a day takes minutes on one core.
 
 The drive: the paper's truck (configs/paper-truck-virtual.yaml, both driven rear wheels)
-through :class:`tirevs.bussim.BusSimulator` with the other ECUs' background traffic, on a
+through :class:`tirevs.sim.bussim.BusSimulator` with the other ECUs' background traffic, on a
 drive cycle that repeats every hour (14, 20, 10 and 17 m/s), with a 25 % pressure drop on
 both tires for ten minutes in the sixth hour (a warning raised and cleared).
 
@@ -59,10 +59,10 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from faults.outputs import EST_OK, OutputChecker  # noqa: E402
 from faults.scenarios import random_frame  # noqa: E402
-from tirevs.bussim import BusSimulator  # noqa: E402
+from tirevs.sim.bussim import BusSimulator  # noqa: E402
 from tirevs.config import load_service_config  # noqa: E402
-from tirevs.engine import Engine  # noqa: E402
-from tirevs.simulator import PressureEvent, SpeedProfile, load_scenario  # noqa: E402
+from tirevs.engine.engine import Engine  # noqa: E402
+from tirevs.sim.simulator import PressureEvent, SpeedProfile, load_scenario  # noqa: E402
 
 CONFIG = ROOT / "configs" / "paper-truck-virtual.yaml"
 SCENARIO = ROOT / "configs" / "scenarios" / "nominal-10min.yaml"

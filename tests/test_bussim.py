@@ -1,6 +1,6 @@
 """The truck on the bus: plant physics, the traffic it sends, logs, truth and the bus sender.
 
-Reference values: :func:`tirevs.simulator.simulate` for the physics (the same RK4 of the same
+Reference values: :func:`tirevs.sim.simulator.simulate` for the physics (the same RK4 of the same
 equations, so agreement to float rounding), the DBC scaling for the frames (a noise-free
 frame decodes to the truth within half a step), can.LogReader for the candump format.
 """
@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from tirevs import model
-from tirevs.bussim import (
+from tirevs.sim.bussim import (
     BACKGROUND,
     DEFAULT_EPOCH_S,
     TRUTH_COLUMNS,
@@ -29,7 +29,7 @@ from tirevs.bussim import (
     send_to_bus,
     write_candump_log,
 )
-from tirevs.codec import (
+from tirevs.j1939.codec import (
     PGN_CCVS1,
     PGN_EBC2,
     PGN_EEC1,
@@ -48,7 +48,7 @@ from tirevs.codec import (
 )
 from tirevs.config import CONFIG_DIR, load_service_config
 from tirevs.errors import ConfigError
-from tirevs.simulator import Measurement, PressureEvent, SpeedProfile, simulate
+from tirevs.sim.simulator import Measurement, PressureEvent, SpeedProfile, simulate
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -383,7 +383,7 @@ def test_send_to_virtual_bus_as_fast_as_possible(config, paper_scenario):
 def test_send_errors_are_counted_and_warnings_rate_limited(caplog):
     clock = FakeClock()
     frames = [(0.001 * i, 0x18FEF100, bytes(8)) for i in range(50)]
-    with caplog.at_level(logging.WARNING, logger="tirevs.bussim"):
+    with caplog.at_level(logging.WARNING, logger="tirevs.sim.bussim"):
         stats = send_to_bus(frames, RefusingBus(), stop_event=clock, clock=clock)
     assert (stats.sent, stats.errors, stats.stopped) == (0, 50, False)
     # 50 errors, a 1 ms back-off each on the stop event: 50 ms, one warning per 5 s

@@ -13,7 +13,7 @@ from pathlib import Path
 import can
 import pytest
 
-from tirevs.canlog import FORMATS, detect_format, format_candump_line, open_log, read_frames
+from tirevs.logs.reader import FORMATS, detect_format, format_candump_line, open_log, read_frames
 from tirevs.errors import LogFormatError, TirevsError
 
 FIX = Path(__file__).resolve().parent / "fixtures"

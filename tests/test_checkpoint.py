@@ -13,11 +13,11 @@ from pathlib import Path
 
 import pytest
 
-from tirevs.checkpoint import (CheckpointError, WheelCheckpoint, read_checkpoint,
+from tirevs.engine.checkpoint import (CheckpointError, WheelCheckpoint, read_checkpoint,
                                remove_leftovers, write_checkpoint)
 from tirevs.config import load_service_config
-from tirevs.engine import Engine
-from tirevs.simulator import simulate
+from tirevs.engine.engine import Engine
+from tirevs.sim.simulator import simulate
 
 from scenarios import short
 from framegen import frames_from_sim
@@ -66,7 +66,7 @@ def test_failed_write_keeps_the_previous(tmp_path, monkeypatch):
 
 WRITER = """
 import sys, itertools
-from tirevs.checkpoint import WheelCheckpoint, write_checkpoint
+from tirevs.engine.checkpoint import WheelCheckpoint, write_checkpoint
 path = sys.argv[1]
 print("ready", flush=True)
 for i in itertools.count():

@@ -1,4 +1,4 @@
-"""Tests of tirevs.codec: the DBC files, the fast decoder/encoder and the J1939 rules.
+"""Tests of tirevs.j1939.codec: the DBC files, the fast decoder/encoder and the J1939 rules.
 
 Expected values are worked out by hand from the J1939 scaling (raw * scale + offset, then
 km/h / 3.6, deg * pi / 180, rpm * 2 pi / 60); cantools serves as the reference for the fast
@@ -15,7 +15,7 @@ import cantools
 import numpy as np
 import pytest
 
-from tirevs.codec import (
+from tirevs.j1939.codec import (
     PGN_ID_MASK,
     Ccvs1Frame,
     Codec,

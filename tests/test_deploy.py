@@ -294,7 +294,7 @@ def stop(proc: subprocess.Popen) -> None:
 @pytest.mark.timeout(900)
 def test_the_wheel_holds_the_package_and_installs_cleanly(clean_install):
     names = zipfile.ZipFile(clean_install.wheel).namelist()
-    assert "tirevs/health.py" in names and "tirevs/py.typed" in names
+    assert "tirevs/daemon/health.py" in names and "tirevs/py.typed" in names
     assert not [n for n in names if n.startswith(("tests/", "configs/", "docker/"))]
     assert clean_install.run("python", "-m", "pip", "check").returncode == 0
     who = clean_install.run("python", "-c", "import os, sys, tirevs; "

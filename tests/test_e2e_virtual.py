@@ -22,10 +22,10 @@ import cantools
 import numpy as np
 import pytest
 
-from tirevs.bussim import BusSimulator
+from tirevs.sim.bussim import BusSimulator
 from tirevs.config import load_service_config
-from tirevs.service import Service
-from tirevs.simulator import load_scenario
+from tirevs.daemon.service import Service
+from tirevs.sim.simulator import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "paper-truck-virtual.yaml"

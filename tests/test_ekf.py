@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from tirevs.datatypes import Sample
-from tirevs.observers import InitialGuess, make_estimator
-from tirevs.simulator import simulate
+from tirevs.estimators import InitialGuess, make_estimator
+from tirevs.sim.simulator import simulate
 
 from scenarios import DROP, short
 
@@ -94,7 +94,7 @@ def test_unknown_estimator_and_gain():
 def test_low_speed_keeps_the_substep_stable(paper_scenario):
     # the slip mode stiffens as 1/omega: at 2 m/s it is ~3000 1/s, where a fixed 1 ms Euler
     # substep would blow up; the substep follows it
-    from tirevs.simulator import SpeedProfile
+    from tirevs.sim.simulator import SpeedProfile
     sc = short(paper_scenario, duration_s=60.0, period_s=0.02,
                speed=SpeedProfile("table", points=((0.0, 14.0), (20.0, 2.0), (40.0, 2.0),
                                                    (60.0, 8.0))))

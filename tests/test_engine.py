@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from tirevs.config import load_service_config
-from tirevs.engine import Engine
-from tirevs.simulator import PressureEvent, simulate
+from tirevs.engine.engine import Engine
+from tirevs.sim.simulator import PressureEvent, simulate
 
 from scenarios import short
 from framegen import frames_from_sim
@@ -275,9 +275,9 @@ def test_input_sources_are_checked(tmp_path):
 
 
 def test_repeated_events_are_logged_rate_limited(caplog):
-    from tirevs.engine import EVENT_LOG_PERIOD_S, _EventLog
+    from tirevs.engine.engine import EVENT_LOG_PERIOD_S, _EventLog
     event = _EventLog()
-    with caplog.at_level("WARNING", logger="tirevs.engine"):
+    with caplog.at_level("WARNING", logger="tirevs.engine.engine"):
         for k in range(1000):  # one a millisecond for a second, then one 20 s later
             event(k * 1e-3, "clock jumped at %.3f", k * 1e-3)
         event(1.0 + 2 * EVENT_LOG_PERIOD_S, "clock jumped at %.3f", 21.0)
@@ -298,7 +298,7 @@ def _per_frame(engine, frames):
 
 def _batched(engine, frames):
     """The same frames through Engine.ingest in one run of arrays, polling where it stops."""
-    from tirevs.ingest import POLL
+    from tirevs.engine.kernel import POLL
     t = np.array([f[0] for f in frames])
     arb = np.array([f[1] for f in frames], dtype=np.uint32)
     length = np.array([len(f[2]) for f in frames], dtype=np.uint8)

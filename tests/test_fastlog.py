@@ -18,10 +18,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tirevs import canlog
-from tirevs.canlog import LogReader, open_log
+from tirevs.logs import reader as canlog
+from tirevs.logs.reader import LogReader, open_log
 from tirevs.errors import LogFormatError
-from tirevs.fastlog import FrameBatch
+from tirevs.logs.fastcandump import FrameBatch
 
 FIX = Path(__file__).resolve().parent / "fixtures"
 pytestmark = pytest.mark.timeout(120)

@@ -1,4 +1,4 @@
-"""The status file (tirevs.health) and ``tirevs health``: the verdict rules on documents
+"""The status file (tirevs.daemon.health) and ``tirevs health``: the verdict rules on documents
 made here, the atomic write, and the daemon's own status thread on the virtual bus.
 
 Synchronisation with the daemon is by its report callbacks (after every poll that sends
@@ -29,7 +29,7 @@ import yaml
 from tirevs.cli import main
 from tirevs.config import load_service_config
 from tirevs.errors import ConfigError, TirevsError
-from tirevs.health import (
+from tirevs.daemon.health import (
     DEFAULT_MAX_AGE_S,
     STATUS_FORMAT,
     StatusWriter,
@@ -40,7 +40,7 @@ from tirevs.health import (
     status_file_of,
     write_status,
 )
-from tirevs.service import Service
+from tirevs.daemon.service import Service
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "paper-truck-virtual.yaml"
@@ -172,7 +172,7 @@ def test_missing_corrupt_and_foreign_files_are_unhealthy(tmp_path):
 
 
 def test_a_write_failure_is_reported_at_start_and_logged_once_later(tmp_path, caplog):
-    caplog.set_level(logging.INFO, logger="tirevs.health")
+    caplog.set_level(logging.INFO, logger="tirevs.daemon.health")
     done = threading.Event()
     writer = StatusWriter(tmp_path / "no-such-dir" / "status.json", dict, 0.01, done)
     with pytest.raises(TirevsError, match=r"cannot write the status file .*no-such-dir"):

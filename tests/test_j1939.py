@@ -12,11 +12,11 @@ import can
 import pytest
 
 from tirevs.config import load_service_config
-from tirevs.engine import Engine
-from tirevs.j1939 import (NULL_ADDRESS, AddressClaimer, ClaimState, J1939Name, TokenBucket,
+from tirevs.engine.engine import Engine
+from tirevs.j1939.address import (NULL_ADDRESS, AddressClaimer, ClaimState, J1939Name, TokenBucket,
                           pdu1_id)
-from tirevs.service import Service
-from tirevs.simulator import simulate
+from tirevs.daemon.service import Service
+from tirevs.sim.simulator import simulate
 
 from scenarios import short
 from framegen import frames_from_sim
@@ -66,7 +66,7 @@ def _engine_run(extra=(), **output):
     if output:
         cfg = dataclasses.replace(cfg, output=dataclasses.replace(cfg.output, **output))
     eng = Engine(cfg)
-    from tirevs.simulator import PAPER_SCENARIO, load_scenario
+    from tirevs.sim.simulator import PAPER_SCENARIO, load_scenario
     frames = frames_from_sim(simulate(short(load_scenario(PAPER_SCENARIO), duration_s=10.0,
                                             period_s=0.02)))
     frames = sorted(list(frames) + list(extra), key=lambda f: f[0])
@@ -119,7 +119,7 @@ def test_contending_node_on_the_virtual_bus(contender, silenced):
     seen: list[can.Message] = []
 
     def feed():
-        from tirevs.simulator import PAPER_SCENARIO, load_scenario
+        from tirevs.sim.simulator import PAPER_SCENARIO, load_scenario
         frames = frames_from_sim(simulate(short(load_scenario(PAPER_SCENARIO), duration_s=4.0,
                                                 period_s=0.02)))
         sender = can.Bus(interface="virtual", channel=channel)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tirevs.metrics import convergence_time, paper_errors, relative_error
+from tirevs.paper.metrics import convergence_time, paper_errors, relative_error
 
 
 def test_relative_error_counts_nonfinite_as_total_loss():

@@ -1,4 +1,4 @@
-"""The rank test (15)-(17) of tirevs.observability: the sympy model against the compiled one,
+"""The rank test (15)-(17) of tirevs.paper.observability: the sympy model against the compiled one,
 the Lie-derivative Jacobian against finite differences, the paper's rank claim and the
 degenerate parameter sets where a state drops out."""
 
@@ -11,7 +11,7 @@ import pytest
 
 from tirevs import model
 from tirevs.model import ModelParams
-from tirevs.observability import (
+from tirevs.paper.observability import (
     build_observability_model,
     compare_with_model,
     finite_difference_lie_rows,
@@ -19,7 +19,7 @@ from tirevs.observability import (
     observability_at,
     regular_points,
 )
-from tirevs.simulator import PAPER_SCENARIO, load_scenario, simulate
+from tirevs.sim.simulator import PAPER_SCENARIO, load_scenario, simulate
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -18,10 +18,10 @@ import can
 import cantools
 import pytest
 
-from tirevs.canlog import read_frames
+from tirevs.logs.reader import read_frames
 from tirevs.config import load_service_config
 from tirevs.errors import LogFormatError, TirevsError
-from tirevs.replay import (
+from tirevs.replay.replay import (
     CSV_COLUMNS,
     exit_code,
     main_replay,
@@ -422,7 +422,7 @@ def _hostile_log(tmp_path):
 
 
 def test_batches_equal_frame_by_frame_on_a_hostile_log(config, tmp_path, monkeypatch):
-    import tirevs.replay as rp
+    import tirevs.replay.replay as rp
     path = _hostile_log(tmp_path)
     [fast] = replay(config, [path], out_dir=tmp_path / "batches", jobs=1)
     monkeypatch.setattr(rp, "BATCHES", False)

@@ -1,4 +1,4 @@
-"""The daemon (tirevs.service) on python-can's ``virtual`` interface.
+"""The daemon (tirevs.daemon.service) on python-can's ``virtual`` interface.
 
 Each test uses its own channel name. A "truck" bus on the same channel sends the inputs
 (cantools-encoded from ``dbc/tirevs-inputs.dbc``) with python-can's own cyclic tasks at
@@ -35,9 +35,9 @@ import cantools
 import pytest
 
 from tirevs.config import load_service_config
-from tirevs.engine import Engine, WheelReport
+from tirevs.engine.engine import Engine, WheelReport
 from tirevs.errors import TirevsError
-from tirevs.service import Service, run_service
+from tirevs.daemon.service import Service, run_service
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "paper-truck-virtual.yaml"
@@ -238,7 +238,7 @@ def test_virtual_bus_stamps_frames_with_the_senders_clock(channel):
 
 def test_steady_drive_publishes_estimates_at_10_hz_and_tire1(channel, truck, services,
                                                              caplog):
-    caplog.set_level(logging.INFO, logger="tirevs.service")
+    caplog.set_level(logging.INFO, logger="tirevs.daemon.service")
     svc = services(config(channel, health_period_s=0.5))
     seen: list = []
     svc.subscribe_reports(seen.append)
@@ -296,7 +296,7 @@ def test_steady_drive_publishes_estimates_at_10_hz_and_tire1(channel, truck, ser
     assert h["frames_sent"] == len(ids)
     assert h["estimates_sent"] == ids.count(est_id)
     assert [w["valid"] for w in h["wheels"]] == [True, True]
-    lines = [r.getMessage() for r in caplog.records if r.name == "tirevs.service"
+    lines = [r.getMessage() for r in caplog.records if r.name == "tirevs.daemon.service"
              and r.getMessage().startswith("frames read")]
     assert lines and "rear-left valid" in lines[-1] and "queue drops 0" in lines[-1]
 
@@ -353,7 +353,7 @@ def test_receive_queue_overflow_is_counted(channel, truck, services, caplog):
             if "receive queue full" in record.getMessage():
                 overflowed.set()
     spy = Spy()
-    logging.getLogger("tirevs.service").addHandler(spy)
+    logging.getLogger("tirevs.daemon.service").addHandler(spy)
 
     def hold_observer(_reports) -> None:
         # runs on the observer thread: while it waits, nothing empties the receive queue
@@ -374,7 +374,7 @@ def test_receive_queue_overflow_is_counted(channel, truck, services, caplog):
         assert svc.stop()
     finally:
         release.set()
-        logging.getLogger("tirevs.service").removeHandler(spy)
+        logging.getLogger("tirevs.daemon.service").removeHandler(spy)
     h = svc.health()
     assert h["queue_drops"] >= 1
     assert h["frames"] + h["queue_drops"] == h["frames_read"] == burst + 1  # none silent
@@ -439,7 +439,7 @@ def test_stop_joins_every_thread_and_shuts_the_bus_down(channel, truck, services
 
 
 def test_bus_errors_are_counted_and_the_service_goes_on(channel, truck, services, caplog):
-    caplog.set_level(logging.INFO, logger="tirevs.service")
+    caplog.set_level(logging.INFO, logger="tirevs.daemon.service")
 
     class FlakyBus(can.interfaces.virtual.VirtualBus):
         """Raises in the first three receives and sends, as a SocketCAN bus with a full
@@ -478,7 +478,7 @@ def test_bus_errors_are_counted_and_the_service_goes_on(channel, truck, services
     assert h["failure"] is None
     assert h["bus_errors"] == 3 and "interface down" in h["last_bus_error"]
     assert h["send_errors"] == 3 and "No buffer space" in h["last_send_error"]
-    msgs = [r.getMessage() for r in caplog.records if r.name == "tirevs.service"]
+    msgs = [r.getMessage() for r in caplog.records if r.name == "tirevs.daemon.service"]
     # rate limited: the first of each is logged, the next two within 10 s are not
     assert sum("CAN receive error" in m for m in msgs) == 1
     assert sum("CAN send failed" in m for m in msgs) == 1
@@ -548,7 +548,7 @@ def test_socketcan_filters_in_the_kernel(services):
 SIGNAL_SCRIPT = """
 import logging, sys
 from tirevs.config import load_service_config
-from tirevs.service import Service, install_signal_handlers
+from tirevs.daemon.service import Service, install_signal_handlers
 logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
 svc = Service(load_service_config(sys.argv[1]).with_bus(channel=sys.argv[2]))
 install_signal_handlers(svc)
@@ -572,4 +572,4 @@ def test_signal_stops_the_service_with_exit_code_0(signum, channel):
             proc.kill()
             proc.communicate()
     assert proc.returncode == 0, err
-    assert "tirevs.service: stopped;" in err and "Traceback" not in err
+    assert "tirevs.daemon.service: stopped;" in err and "Traceback" not in err

@@ -10,7 +10,7 @@ import pytest
 
 from tirevs import model
 from tirevs.errors import ConfigError
-from tirevs.simulator import (Measurement, Noise, PressureEvent, SpeedProfile, load_scenario,
+from tirevs.sim.simulator import (Measurement, Noise, PressureEvent, SpeedProfile, load_scenario,
                               simulate)
 
 from scenarios import short

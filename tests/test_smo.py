@@ -16,10 +16,10 @@ import pytest
 from tirevs import model
 from tirevs.datatypes import Sample
 from tirevs.model import BAR_TO_PA, ModelParams
-from tirevs.observers import InitialGuess, make_estimator
-from tirevs.observers.smo import (CorrectedSlidingModeObserver, SlidingModeObserver, SmoGains,
+from tirevs.estimators import InitialGuess, make_estimator
+from tirevs.estimators.smo import (CorrectedSlidingModeObserver, SlidingModeObserver, SmoGains,
                                   design_gains, sensitivities)
-from tirevs.simulator import simulate
+from tirevs.sim.simulator import simulate
 
 from scenarios import DROP, short
 

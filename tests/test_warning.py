@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from tirevs.config import WarningConfig
-from tirevs.warning import EXTREME_UNDER, NO_WARNING, UNDER, UnderInflationMonitor
+from tirevs.engine.warning import EXTREME_UNDER, NO_WARNING, UNDER, UnderInflationMonitor
 
 
 def _feed(mon, t, p_kpa, temp=25.0):

@@ -50,7 +50,7 @@ def _csv(text: str | None, conv):
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
-    from tirevs.reproduce import reproduce
+    from tirevs.paper.reproduce import reproduce
 
     def progress(msg: str) -> None:
         if sys.stderr.isatty():
@@ -84,8 +84,8 @@ def _add_observability(sub: argparse._SubParsersAction) -> None:
 def _cmd_observability(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from tirevs.observability import observability_along
-    from tirevs.simulator import PAPER_SCENARIO, load_scenario, simulate
+    from tirevs.paper.observability import observability_along
+    from tirevs.sim.simulator import PAPER_SCENARIO, load_scenario, simulate
 
     sc = load_scenario(args.scenario or PAPER_SCENARIO)
     if args.points < 1:
@@ -156,8 +156,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     import dataclasses
     import threading
 
-    from tirevs.bussim import run_simulation
-    from tirevs.simulator import load_scenario
+    from tirevs.sim.bussim import run_simulation
+    from tirevs.sim.simulator import load_scenario
 
     cfg = _load_config(args.config, args)
     sc = load_scenario(args.scenario)
@@ -216,7 +216,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from tirevs.service import run_service
+    from tirevs.daemon.service import run_service
 
     if args.verbose == 0:
         logging.getLogger("tirevs").setLevel(logging.INFO)
@@ -250,8 +250,8 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
 def _cmd_demo(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from tirevs.demo import LEVEL_NAMES, run_demo
-    from tirevs.simulator import load_scenario
+    from tirevs.sim.demo import LEVEL_NAMES, run_demo
+    from tirevs.sim.simulator import load_scenario
 
     if args.speed <= 0:
         raise TirevsError("--speed must be > 0")
@@ -291,7 +291,7 @@ def _add_health(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_health(args: argparse.Namespace) -> int:
-    from tirevs.health import check_status_file, status_file_of
+    from tirevs.daemon.health import check_status_file, status_file_of
 
     if args.max_age is not None and not args.max_age > 0:
         raise TirevsError("--max-age must be > 0")
@@ -302,7 +302,7 @@ def _cmd_health(args: argparse.Namespace) -> int:
 
 
 def _add_replay(sub: argparse._SubParsersAction) -> None:
-    from tirevs.canlog import FORMATS
+    from tirevs.logs.reader import FORMATS
 
     p = sub.add_parser(
         "replay", help="run the estimators over recorded CAN logs",
@@ -343,7 +343,7 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from tirevs.replay import main_replay
+    from tirevs.replay.replay import main_replay
 
     return main_replay(args)
 

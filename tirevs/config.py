@@ -16,7 +16,7 @@ from typing import Any, Mapping, TypeVar
 import yaml
 
 from tirevs.errors import ConfigError
-from tirevs.j1939 import J1939Name
+from tirevs.j1939.address import J1939Name
 from tirevs.model import ModelParams
 
 T = TypeVar("T")
@@ -150,7 +150,7 @@ def load_model_params(path: str | Path | None = None, overrides: Mapping[str, An
 # ---------------------------------------------------------------------------------------------
 
 #: the wheel-speed and vehicle-speed signals a config may name, as ``MESSAGE.field`` of the
-#: codec's records (tirevs.codec)
+#: codec's records (tirevs.j1939.codec)
 WHEEL_SPEED_SIGNALS = (
     "HRW.front_left_mps", "HRW.front_right_mps", "HRW.rear_left_mps", "HRW.rear_right_mps",
     "EBC2.front_left_mps", "EBC2.front_right_mps", "EBC2.rear_left_mps", "EBC2.rear_right_mps",
@@ -332,13 +332,13 @@ class ServiceSettings:
     """Service internals: queue size, input staleness, health-line period.
 
     ``status_file`` (an absolute path; empty: none) is the JSON status the daemon rewrites
-    every ``status_period_s`` for ``tirevs health`` (see tirevs.health); put it on a tmpfs,
+    every ``status_period_s`` for ``tirevs health`` (see tirevs.daemon.health); put it on a tmpfs,
     such as ``/run/tirevs/status.json``.
 
     ``checkpoint_file`` (an absolute path; empty: none) keeps the slow states (tire
     temperature, pressure, their uncertainties, the warning level) across restarts: written
     atomically every ``checkpoint_period_s`` and at shutdown, read at start and used if at
-    most ``checkpoint_max_age_s`` old (see tirevs.checkpoint). Unlike the status file it
+    most ``checkpoint_max_age_s`` old (see tirevs.engine.checkpoint). Unlike the status file it
     belongs on persistent storage, such as ``/var/lib/tirevs/checkpoint.json``.
     """
 
@@ -453,11 +453,11 @@ def load_service_config(path: str | Path) -> ServiceConfig:
         raise ConfigError(f"{path}: source: unknown key")
     cfg = load_dataclass(ServiceConfig, {**data, "source": str(path)}, str(path))
     for key, value in (("estimator.name", cfg.estimator.name),):
-        from tirevs.observers import ESTIMATORS
+        from tirevs.estimators import ESTIMATORS
         if value not in ESTIMATORS:
             raise ConfigError(f"{path}: {key}: unknown estimator {value!r} "
                               f"(known: {', '.join(ESTIMATORS)})")
-    from tirevs.observers import make_estimator
+    from tirevs.estimators import make_estimator
     try:
         make_estimator(cfg.estimator.name, gains=cfg.estimator.gains)
     except (TypeError, ValueError) as exc:

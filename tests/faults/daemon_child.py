@@ -20,10 +20,10 @@ from pathlib import Path
 from can import Message
 from can.interfaces.virtual import VirtualBus
 
-from tirevs.bussim import BusSimulator
+from tirevs.sim.bussim import BusSimulator
 from tirevs.config import load_service_config
-from tirevs.service import Service, install_signal_handlers
-from tirevs.simulator import load_scenario
+from tirevs.daemon.service import Service, install_signal_handlers
+from tirevs.sim.simulator import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -1,8 +1,8 @@
 """Run the real daemon on python-can's virtual bus, inject faults, and measure the outcome.
 
-One :class:`FaultRun` is one daemon (:class:`tirevs.service.Service`, opening its own bus
+One :class:`FaultRun` is one daemon (:class:`tirevs.daemon.service.Service`, opening its own bus
 from the configuration, with its kernel-style receive filters) on a fresh virtual channel,
-fed by a simulated truck (:class:`tirevs.bussim.BusSimulator`: the paper's truck at 14 m/s,
+fed by a simulated truck (:class:`tirevs.sim.bussim.BusSimulator`: the paper's truck at 14 m/s,
 both driven rear wheels monitored through HRW, background traffic of other ECUs) and watched
 by a separate listener bus that decodes everything the daemon publishes
 (:class:`~faults.outputs.OutputChecker`).
@@ -63,11 +63,11 @@ import cantools
 import numpy as np
 from can.interfaces.virtual import VirtualBus
 
-from tirevs.bussim import BusSimulator
+from tirevs.sim.bussim import BusSimulator
 from tirevs.config import ServiceConfig, load_service_config
-from tirevs.engine import Engine
-from tirevs.service import Service
-from tirevs.simulator import load_scenario
+from tirevs.engine.engine import Engine
+from tirevs.daemon.service import Service
+from tirevs.sim.simulator import load_scenario
 
 from .outputs import OutputChecker
 

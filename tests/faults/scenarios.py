@@ -24,9 +24,9 @@ from pathlib import Path
 
 import can
 
-from tirevs.checkpoint import CheckpointError, WheelCheckpoint, read_checkpoint, write_checkpoint
-from tirevs.engine import Engine
-from tirevs.service import run_service
+from tirevs.engine.checkpoint import CheckpointError, WheelCheckpoint, read_checkpoint, write_checkpoint
+from tirevs.engine.engine import Engine
+from tirevs.daemon.service import run_service
 
 from . import faultbus
 from .harness import (HRW_BYTES, INPUTS, OUR_SA, PGN_CCVS1, PGN_EEC1, PGN_ETC2, PGN_HRW,
@@ -469,7 +469,7 @@ def restart(folder: Path, split_s: float = 25.0, down_s: float = 2.0,
     without a daemon, then the same drive on with a new daemon that resumes from the
     checkpoint, and for comparison one that starts without."""
     ck = folder / "checkpoint.json"
-    with captured(logging.INFO, "tirevs.service") as lines:
+    with captured(logging.INFO, "tirevs.daemon.service") as lines:
         before = FaultRun("restart: before", "", duration_s=split_s,
                           service={"checkpoint_file": str(ck),
                                    "checkpoint_period_s": 0.2}).run()
@@ -635,7 +635,7 @@ def reload(folder: Path) -> ReloadResult:
     raises the warning threshold, and also changes the bus channel and a wheel's brake
     radius (not reloadable); at 16 s with a file that is not valid YAML."""
     from tirevs.config import load_service_config
-    from tirevs.service import install_signal_handlers
+    from tirevs.daemon.service import install_signal_handlers
 
     channel = new_channel()
     path = _config_file(folder / "tirevs.yaml", channel)

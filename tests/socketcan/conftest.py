@@ -129,18 +129,18 @@ def decoder():
 @pytest.fixture
 def daemon(config, jit, monkeypatch, caplog):
     """Start the daemon in this process: ``daemon()`` returns a started
-    :class:`tirevs.service.Service` on the test channel, which opens its own bus with the
+    :class:`tirevs.daemon.service.Service` on the test channel, which opens its own bus with the
     kernel filters as ``tirevs run`` does, and its engine, which records every poll (see
     :func:`vcanlib.recording_engine_class`). Services still running at the end are stopped.
     The service's log (INFO and up) is in ``caplog``."""
-    import tirevs.service
+    import tirevs.daemon.service
     cls = vcanlib.recording_engine_class()
-    monkeypatch.setattr(tirevs.service, "Engine", cls)
+    monkeypatch.setattr(tirevs.daemon.service, "Engine", cls)
     caplog.set_level(logging.INFO, logger="tirevs")
     started = []
 
     def start(cfg=config):
-        service = tirevs.service.Service(cfg)
+        service = tirevs.daemon.service.Service(cfg)
         engine = cls.instances[-1]
         service.start()
         started.append(service)

@@ -81,7 +81,7 @@ def test_kernel_filters_keep_unrelated_traffic_out(channel, drive, config, decod
            "which its health line does not show" if delivered == n_inputs else ""))
     assert h["ignored"] == 0 and h["queue_drops"] == 0 and h["bus_errors"] == 0, h
     # ... and its health line says so
-    lines = [r.getMessage() for r in caplog.records if r.name == "tirevs.service"
+    lines = [r.getMessage() for r in caplog.records if r.name == "tirevs.daemon.service"
              and r.levelno == logging.INFO and "stopped; frames read" in r.getMessage()]
     assert lines, [r.getMessage() for r in caplog.records]
     said = vcanlib.health_numbers(lines[-1].split("stopped; ", 1)[1])

@@ -47,7 +47,7 @@ DRIVE_S = 20.0
 LOG_IFACE = "can0"
 #: the daemon's source address (the config's output.source_address)
 DAEMON_SA = 0x33
-#: time of the simulator's t = 0 in its candump logs (tirevs.bussim.DEFAULT_EPOCH_S)
+#: time of the simulator's t = 0 in its candump logs (tirevs.sim.bussim.DEFAULT_EPOCH_S)
 EPOCH_S = 1_700_000_000.0
 #: 11-bit identifier of the recorder's sync frames: outside every J1939 (29-bit) filter
 SYNC_ID = 0x7E5
@@ -231,8 +231,8 @@ def filter_matcher(filters: Sequence[dict]) -> Callable[[Frame], bool]:
 
 
 def daemon_filters(config) -> list[dict]:
-    """The kernel filters the daemon opens its bus with (as tirevs.service does)."""
-    from tirevs.engine import Engine
+    """The kernel filters the daemon opens its bus with (as tirevs.daemon.service does)."""
+    from tirevs.engine.engine import Engine
     engine = Engine(config)
     f = getattr(engine, "can_filters", None)
     return list(f() if f is not None else engine.codec.can_filters())
@@ -571,19 +571,19 @@ class Replayed(NamedTuple):
 def offline_replay(config, log: Path, out_dir: Path) -> Replayed:
     """What the daemon would have sent for ``log``, replayed offline.
 
-    ``tirevs.replay.replay`` when the package has it (the code behind ``tirevs replay``),
+    ``tirevs.replay.replay.replay`` when the package has it (the code behind ``tirevs replay``),
     else the same per-frame path done here: the daemon's receive filter, then
     :meth:`Engine.on_frame` and :meth:`Engine.poll` at each frame's time stamp, and the
     daemon's idle polls every receive timeout without a frame.
     """
     try:
-        from tirevs.replay import replay
+        from tirevs.replay.replay import replay
     except ImportError:
         replay = None
     if replay is not None:
         summary = replay(config, [log], out_dir=out_dir, jobs=1)[0]
-        return Replayed(read_log(summary.log_path), "tirevs.replay.replay", summary.rejected)
-    from tirevs.engine import Engine
+        return Replayed(read_log(summary.log_path), "tirevs.replay.replay.replay", summary.rejected)
+    from tirevs.engine.engine import Engine
     engine = Engine(config)
     match = filter_matcher(daemon_filters(config))
     tick = min(0.02, 0.2 / config.output.estimate_rate_hz)
@@ -601,7 +601,7 @@ def offline_replay(config, log: Path, out_dir: Path) -> Replayed:
         engine.on_frame(f.arbitration_id, f.data, f.t, is_extended=f.is_extended)
         out += [Frame(o.t_s, o.arbitration_id, o.data, True) for o in engine.poll(f.t)]
         last = f.t
-    return Replayed(out, "tirevs.engine.Engine (tirevs.replay not available)",
+    return Replayed(out, "tirevs.engine.engine.Engine (tirevs.replay.replay not available)",
                     engine.stats.as_dict()["rejected"])
 
 
@@ -758,7 +758,7 @@ def trajectory(config, frames: Sequence[Frame]) -> Trajectory:
     """Replay ``frames`` (through the daemon's filter) at their full time stamps: every
     wheel's estimate after each input frame (the samples the daemon may publish, whichever
     frame it polls after), and the frames a poll at each frame's time stamp returns."""
-    from tirevs.engine import Engine
+    from tirevs.engine.engine import Engine
     engine = Engine(config)
     match = filter_matcher(daemon_filters(config))
     t: list[float] = []
@@ -858,12 +858,12 @@ def explain(est: Estimates, traj: Trajectory, loc: int, frames: int = 300) -> Ex
 # ---------------------------------------------------------------------------------------------
 
 def recording_engine_class():
-    """An :class:`~tirevs.engine.Engine` that remembers the frames it was given
+    """An :class:`~tirevs.engine.engine.Engine` that remembers the frames it was given
     (``inputs``, with python-can's time stamps: the kernel's) and, for every poll that
     returned frames, the time stamp of the frame just before it and whether the poll came
     right after that frame or from an idle tick (``polls``). Instances are kept in
     ``cls.instances``. Only the observer thread calls it, as the real engine."""
-    from tirevs.engine import Engine
+    from tirevs.engine.engine import Engine
 
     class RecordingEngine(Engine):
         instances: ClassVar[list[RecordingEngine]] = []
@@ -970,7 +970,7 @@ def warm_up(rec: Recorder, frames: Sequence[Frame], match: Callable[[Frame], boo
     start's by 0.1-0.4 kPa after 5 s (measured offline), by far more in the first 2 s, where
     a fresh estimator swings by up to 10 %. Returns the number of shots."""
     try:
-        from tirevs.engine import GAP_RESEED_S
+        from tirevs.engine.engine import GAP_RESEED_S
     except ImportError:
         GAP_RESEED_S = 0.0
     shot = [f for f in frames if f.t < frames[0].t + 0.3 and match(f)]

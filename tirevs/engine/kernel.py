@@ -1,4 +1,4 @@
-"""The compiled per-frame path of :class:`tirevs.engine.Engine`: admission checks, decoding
+"""The compiled per-frame path of :class:`tirevs.engine.engine.Engine`: admission checks, decoding
 of the input PGNs straight from the payload, routing to the wheels and the estimator steps,
 for a run of frames in one call.
 
@@ -21,9 +21,9 @@ import numpy as np
 from numba import njit
 
 from tirevs.model import FASTMATH
-from tirevs.observers.base import P_BOUNDS_BAR, S_X, T_BOUNDS_DEGC
-from tirevs.observers.ekf import ekf_step
-from tirevs.observers.smo import smo_step
+from tirevs.estimators.base import P_BOUNDS_BAR, S_X, T_BOUNDS_DEGC
+from tirevs.estimators.ekf import ekf_step
+from tirevs.estimators.smo import smo_step
 
 #: estimator kinds (their compiled step functions)
 KIND_EKF, KIND_SMO = 0, 1

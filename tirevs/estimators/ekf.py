@@ -10,7 +10,7 @@ from numba import njit
 
 from tirevs import model
 from tirevs.model import FASTMATH
-from tirevs.observers.base import (S_HEAD, S_T, S_U, S_X, Estimator, InitialGuess, _hold,
+from tirevs.estimators.base import (S_HEAD, S_T, S_U, S_X, Estimator, InitialGuess, _hold,
                                    _make_batch)
 
 # EKF gains vector layout

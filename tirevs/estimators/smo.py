@@ -50,7 +50,7 @@ from numba import njit
 
 from tirevs import model
 from tirevs.model import FASTMATH, ModelParams
-from tirevs.observers.base import (S_HEAD, S_T, S_U, S_VM, S_WM, S_X, Estimator, _hold,
+from tirevs.estimators.base import (S_HEAD, S_T, S_U, S_VM, S_WM, S_X, Estimator, _hold,
                                    _make_batch)
 
 # SMO gains vector layout

@@ -29,9 +29,9 @@ from dataclasses import fields
 from typing import Any, Mapping
 
 from tirevs.model import ModelParams
-from tirevs.observers.base import Estimator, EstimatorResult, InitialGuess
-from tirevs.observers.ekf import EkfGains, ExtendedKalmanFilter
-from tirevs.observers.smo import CorrectedSlidingModeObserver, SlidingModeObserver, SmoGains
+from tirevs.estimators.base import Estimator, EstimatorResult, InitialGuess
+from tirevs.estimators.ekf import EkfGains, ExtendedKalmanFilter
+from tirevs.estimators.smo import CorrectedSlidingModeObserver, SlidingModeObserver, SmoGains
 
 __all__ = ["ESTIMATORS", "EkfGains", "Estimator", "EstimatorResult", "ExtendedKalmanFilter",
            "InitialGuess", "SlidingModeObserver", "CorrectedSlidingModeObserver", "SmoGains",

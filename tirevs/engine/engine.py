@@ -11,7 +11,7 @@ PGN, repeats) and decoded (bad frames are counted by reason, unknown identifiers
 the values update the input state (wheel speed -> ``omega = speed / brake_radius_m``,
 vehicle speed, wheel torque from EEC1's percent torque and ETC2's gear ratio); each affected
 wheel's estimator is stepped with the values the frame carried. For ordinary data frames all
-of this is one compiled call (:mod:`tirevs.ingest`), which :meth:`Engine.ingest` also makes
+of this is one compiled call (:mod:`tirevs.engine.kernel`), which :meth:`Engine.ingest` also makes
 for many frames at once (replay's batches, the same code); the rest (frames that are not
 ordinary data frames, address claims, a wheel's first start, a clock step, a divergence)
 goes through the codec's records in Python, on the same state arrays. An estimate is
@@ -30,15 +30,15 @@ from typing import Callable
 
 import numpy as np
 
-from tirevs import ingest as K
-from tirevs.checkpoint import WheelCheckpoint, fingerprint
-from tirevs.codec import PGN_ID_MASK, Codec, Eec1Frame, Etc2Frame, HrwFrame, Rejected
+from tirevs.engine import kernel as K
+from tirevs.engine.checkpoint import WheelCheckpoint, fingerprint
+from tirevs.j1939.codec import PGN_ID_MASK, Codec, Eec1Frame, Etc2Frame, HrwFrame, Rejected
 from tirevs.config import ServiceConfig, WheelConfig
 
 from tirevs.datatypes import NAN, Estimate, Sample
-from tirevs.j1939 import (PGN_ADDRESS_CLAIMED, PGN_REQUEST, AddressClaimer, TokenBucket)
-from tirevs.observers import Estimator, InitialGuess, make_estimator
-from tirevs.warning import NO_WARNING, NOT_AVAILABLE, UNDER, UnderInflationMonitor
+from tirevs.j1939.address import (PGN_ADDRESS_CLAIMED, PGN_REQUEST, AddressClaimer, TokenBucket)
+from tirevs.estimators import Estimator, InitialGuess, make_estimator
+from tirevs.engine.warning import NO_WARNING, NOT_AVAILABLE, UNDER, UnderInflationMonitor
 
 log = logging.getLogger(__name__)
 
@@ -314,7 +314,7 @@ class Engine:
         self._bucket = TokenBucket(rate, burst=max(4.0 * n, rate * 0.5))
 
     def _init_compiled(self, config: ServiceConfig, cycle: dict[int, float]) -> None:
-        """The arrays of the compiled per-frame path (tirevs.ingest): estimator states, input
+        """The arrays of the compiled per-frame path (tirevs.engine.kernel): estimator states, input
         state, one slot per input PGN with its field table, the wheel-speed routes."""
         first = self._wheels[0].est
         n = len(self._wheels)
@@ -581,7 +581,7 @@ class Engine:
                slot: int) -> bool:
         """Checks of a decoded input frame before it is used: False if it is dropped (and
         counted under ``stats.rejected``). The checks are the compiled path's
-        (:func:`tirevs.ingest.admit`), the same for every frame:
+        (:func:`tirevs.engine.kernel.admit`), the same for every frame:
 
         * BAD_TIMESTAMP: a time stamp that is not finite.
         * FOREIGN_SOURCE: J1939 lets several ECUs send one PGN (and a faulty or hostile node

@@ -14,7 +14,7 @@ Threads and queues
   bus raises in ``recv`` reach ``on_error``: counted, logged (rate-limited), kept for
   :meth:`Service.health`, and followed by a short back-off while they repeat, since the
   Notifier retries at once and a dead interface would otherwise spin a core.
-* The **observer** thread owns the :class:`~tirevs.engine.Engine`: no other thread calls it.
+* The **observer** thread owns the :class:`~tirevs.engine.engine.Engine`: no other thread calls it.
   It takes frames with a blocking ``get`` whose timeout is a fraction of the estimate period,
   calls :meth:`Engine.on_frame` per frame and :meth:`Engine.poll` after each frame and each
   timeout, at the *bus time* ``now = t_last + (clock() - rx_last)``: the last frame's bus
@@ -27,7 +27,7 @@ Threads and queues
   sent (a node that hears nobody gets no acknowledgement anyway). The frames due go into the
   bounded send queue (overflow counted). After each poll that produced frames (so at least
   at the estimate rate) it publishes a snapshot of the engine counters and of
-  ``Engine.report`` (a tuple of frozen :class:`~tirevs.engine.WheelReport`) for other
+  ``Engine.report`` (a tuple of frozen :class:`~tirevs.engine.engine.WheelReport`) for other
   threads, and every ``service.health_period_s`` it logs the health line. A frame with a
   time stamp that is not finite never becomes the bus time (the engine counts it as
   BAD_TIMESTAMP). At most every ``LOG_PERIOD_S`` one line lists the bad input of each kind
@@ -49,14 +49,14 @@ Threads and queues
   that ``tirevs run`` exits non-zero with the reason instead of running deaf.
 * With ``service.checkpoint_file``, the observer hands :meth:`Engine.checkpoint` (a list of
   frozen records) every ``service.checkpoint_period_s`` and at shutdown to a **checkpoint**
-  thread, which writes it atomically (:func:`tirevs.checkpoint.write_checkpoint`; the write
+  thread, which writes it atomically (:func:`tirevs.engine.checkpoint.write_checkpoint`; the write
   is fsync'ed, 10-20 ms on a VM's disk and far more on a busy SD card, so it stays off the
   observer). At start the file is read, and used if it fits this engine and is at most
   ``service.checkpoint_max_age_s`` old; otherwise one warning line says why it is ignored.
 * **SIGHUP** (:func:`install_signal_handlers`) asks the observer thread to reload the
   configuration file; it applies what is safe to change while running (see
   :meth:`Service.request_reload`) and logs what it did not reload.
-* With ``service.status_file``, a **status** thread (:class:`tirevs.health.StatusWriter`)
+* With ``service.status_file``, a **status** thread (:class:`tirevs.daemon.health.StatusWriter`)
   rewrites that file with :meth:`Service.health` every ``service.status_period_s`` for
   ``tirevs health``. It has its own thread so that file I/O never holds up the observer, and
   a stuck observer or publisher shows in the file (no frame sent) instead of silencing it.
@@ -99,13 +99,13 @@ from typing import Any, NamedTuple
 
 import can
 
-from tirevs.checkpoint import (CheckpointError, WheelCheckpoint, read_checkpoint,
+from tirevs.engine.checkpoint import (CheckpointError, WheelCheckpoint, read_checkpoint,
                                remove_leftovers, write_checkpoint)
 from tirevs.config import ServiceConfig, load_service_config
-from tirevs.engine import Engine, OutFrame, WheelReport
+from tirevs.engine.engine import Engine, OutFrame, WheelReport
 from tirevs.errors import TirevsError
-from tirevs.health import StatusWriter
-from tirevs.warning import EXTREME_UNDER, NO_WARNING, NOT_AVAILABLE, UNDER
+from tirevs.daemon.health import StatusWriter
+from tirevs.engine.warning import EXTREME_UNDER, NO_WARNING, NOT_AVAILABLE, UNDER
 
 __all__ = [
     "BUS_REOPEN_AFTER_ERRORS",

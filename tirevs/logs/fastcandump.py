@@ -1,13 +1,13 @@
 """``candump -L`` logs -> numpy arrays per chunk, parsed by a compiled kernel.
 
-:meth:`tirevs.canlog.LogReader.batches` reads a ``candump -L`` log a chunk (about a megabyte)
+:meth:`tirevs.logs.reader.LogReader.batches` reads a ``candump -L`` log a chunk (about a megabyte)
 at a time, like iterating the reader, but yields one :class:`FrameBatch` per chunk instead of
 one tuple per frame: the ordinary frames (classical data frames of 0-8 bytes, the bulk of any
 J1939 log) as arrays, the others as a short list of tuples. The consumer never runs Python per
 ordinary frame.
 
 The kernel :func:`parse_chunk` takes a line only when it can decide it exactly as
-:meth:`LogReader._candump <tirevs.canlog.LogReader>` would; every other non-blank line (CAN
+:meth:`LogReader._candump <tirevs.logs.reader.LogReader>` would; every other non-blank line (CAN
 FD, remote and error frames, direction flags, ``.`` separators, malformed lines, time stamps
 it cannot convert exactly) goes through the same Python code as in the tuple reader, so the
 frames, their order, the counters, the messages and the channels are the same as iterating
@@ -31,12 +31,12 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
-from tirevs import canlog
-from tirevs.canlog import CAN_EFF_MASK, CAN_SFF_MASK, Frame
+from tirevs.logs import reader as canlog
+from tirevs.logs.reader import CAN_EFF_MASK, CAN_SFF_MASK, Frame
 from tirevs.errors import LogFormatError
 
 if TYPE_CHECKING:
-    from tirevs.canlog import LogReader
+    from tirevs.logs.reader import LogReader
 
 __all__ = ["FrameBatch", "candump_batches", "parse_chunk"]
 
@@ -68,7 +68,7 @@ class FrameBatch:
 
     Ordinary frames are classical data frames with 0-8 data bytes, not remote, not error,
     not FD: ``(t[i], arb[i], payload[i].to_bytes(length[i], "little"), ext[i], False,
-    False, False)`` as a :data:`~tirevs.canlog.Frame`.
+    False, False)`` as a :data:`~tirevs.logs.reader.Frame`.
     """
 
     t: npt.NDArray[np.float64]
@@ -83,7 +83,7 @@ class FrameBatch:
         return len(self.t) + len(self.extras)
 
     def frames(self) -> Iterator[Frame]:
-        """All frames of the batch as :data:`~tirevs.canlog.Frame` tuples, in file order."""
+        """All frames of the batch as :data:`~tirevs.logs.reader.Frame` tuples, in file order."""
         ts, arbs, lengths = self.t.tolist(), self.arb.tolist(), self.length.tolist()
         payloads, exts = self.payload.tolist(), self.ext.tolist()
         i = 0

@@ -1,8 +1,8 @@
 """The daemon's status file and the health verdict that ``tirevs health`` prints.
 
-The daemon (:class:`tirevs.service.Service`, when ``service.status_file`` is set) writes a
+The daemon (:class:`tirevs.daemon.service.Service`, when ``service.status_file`` is set) writes a
 small JSON document every ``service.status_period_s`` from its own thread
-(:class:`StatusWriter`): the :meth:`~tirevs.service.Service.health` dict, the process id, and
+(:class:`StatusWriter`): the :meth:`~tirevs.daemon.service.Service.health` dict, the process id, and
 when it was written. ``tirevs health`` reads it (:func:`check_status_file`) from another
 process, a Docker ``HEALTHCHECK`` or a monitoring script, and says healthy (exit 0) or
 unhealthy (exit 1) with one line of reason.
@@ -92,7 +92,7 @@ def status_document(health: Mapping[str, Any], *, period_s: float, pid: int,
     Parameters
     ----------
     health : mapping
-        :meth:`tirevs.service.Service.health`.
+        :meth:`tirevs.daemon.service.Service.health`.
     period_s : float
         The writer's period [s] (the reader's default ``max_age_s`` follows from it).
     pid : int
@@ -307,7 +307,7 @@ class StatusWriter:
         The status file (its folder must exist and be writable).
     snapshot : callable
         Returns the health dict; called on this thread, so it must be safe from any thread
-        (:meth:`tirevs.service.Service.health` is).
+        (:meth:`tirevs.daemon.service.Service.health` is).
     period_s : float
         Time [s] between writes.
     done : threading.Event

@@ -157,7 +157,7 @@ class Estimator:
 
     def bind(self, row: np.ndarray) -> None:
         """Keep the state in ``row`` (one row of a 2-D array shared by several estimators of
-        the same kind, stepped together by the engine: tirevs.ingest.step_rows)."""
+        the same kind, stepped together by the engine: tirevs.engine.kernel.step_rows)."""
         row[:] = self._s
         self._s = row
 

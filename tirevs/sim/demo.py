@@ -1,7 +1,7 @@
 """``tirevs demo``: the simulator and the daemon in one process on the virtual bus.
 
 The bus simulator drives the paper's scenario (with its 20 % pressure drop) and sends its
-traffic on a python-can ``virtual`` channel; the daemon (:class:`tirevs.service.Service`)
+traffic on a python-can ``virtual`` channel; the daemon (:class:`tirevs.daemon.service.Service`)
 reads that channel, estimates every monitored tire and publishes its frames there. A third
 bus on the same channel receives the published frames and decodes them with cantools from
 the output DBC alone, which is what a truck's other ECUs would see. The live table puts
@@ -21,11 +21,11 @@ from typing import Callable, TextIO
 
 import can
 
-from tirevs.bussim import BusSimulator, TruthRow
+from tirevs.sim.bussim import BusSimulator, TruthRow
 from tirevs.config import ServiceConfig
-from tirevs.service import Service
-from tirevs.simulator import Scenario
-from tirevs.warning import EXTREME_UNDER, NO_WARNING, NOT_AVAILABLE, UNDER
+from tirevs.daemon.service import Service
+from tirevs.sim.simulator import Scenario
+from tirevs.engine.warning import EXTREME_UNDER, NO_WARNING, NOT_AVAILABLE, UNDER
 
 LEVEL_NAMES = {NO_WARNING: "ok", UNDER: "UNDER-INFLATED", EXTREME_UNDER: "EXTREME",
                NOT_AVAILABLE: "n/a"}

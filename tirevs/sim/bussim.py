@@ -11,14 +11,14 @@
 
 with ``M`` the quarter-car mass, so that one wheel is exactly the paper's quarter car. Every
 driven wheel gets the same torque ``u`` from the scenario's speed controller (the PI(D) of
-:mod:`tirevs.simulator`, same law, same bumpless start, same anti-windup); a wheel with
+:mod:`tirevs.sim.simulator`, same law, same bumpless start, same anti-windup); a wheel with
 ``driven: false`` gets none. Pressure follows the ideal-gas law (6) times each wheel's air-mass
 fraction, which the scenario's pressure events change, for every wheel unless
 ``wheel_events`` gives a wheel its own list. The integration is the classic fourth-order
-Runge-Kutta of :func:`tirevs.simulator.simulate`, at ``scenario.step_s``, compiled with numba,
+Runge-Kutta of :func:`tirevs.sim.simulator.simulate`, at ``scenario.step_s``, compiled with numba,
 in chunks of about 100 ms so that memory stays constant however long the drive.
 
-What the ECUs send (encoded with :meth:`tirevs.codec.Codec.encode_input`, so quantised by the
+What the ECUs send (encoded with :meth:`tirevs.j1939.codec.Codec.encode_input`, so quantised by the
 DBC scaling, at the DBC cycle times, each message with its own phase):
 
 ========  ======  ================================================================
@@ -75,7 +75,7 @@ import numpy as np
 from numba import njit
 
 from tirevs import model
-from tirevs.codec import (
+from tirevs.j1939.codec import (
     PGN_CCVS1,
     PGN_EBC2,
     PGN_EEC1,
@@ -91,7 +91,7 @@ from tirevs.codec import (
 from tirevs.config import ServiceConfig
 from tirevs.errors import ConfigError
 from tirevs.model import FASTMATH, ModelParams
-from tirevs.simulator import PressureEvent, Scenario, _air_fraction, _speed_ref
+from tirevs.sim.simulator import PressureEvent, Scenario, _air_fraction, _speed_ref
 
 __all__ = [
     "BACKGROUND",

@@ -68,7 +68,7 @@ from typing import IO, TYPE_CHECKING, Any, Final, TypeAlias
 from tirevs.errors import LogFormatError
 
 if TYPE_CHECKING:
-    from tirevs.fastlog import FrameBatch
+    from tirevs.logs.fastcandump import FrameBatch
 
 __all__ = [
     "CAN_ERR_FLAG",
@@ -385,7 +385,7 @@ class LogReader:
         return self._reading(self._python_can)
 
     def batches(self) -> Iterator[FrameBatch]:
-        """The frames of a ``candump -L`` log as :class:`~tirevs.fastlog.FrameBatch` es, one
+        """The frames of a ``candump -L`` log as :class:`~tirevs.logs.fastcandump.FrameBatch` es, one
         per chunk (about a megabyte), parsed by a compiled kernel.
 
         The same frames, in the same order, and the same counters, messages, channels,
@@ -400,7 +400,7 @@ class LogReader:
         if self.format != "candump":
             raise ValueError(f"{self.path}: batches() reads only the candump format, not "
                              f"{self.format!r}; iterate the reader for its frames")
-        from tirevs.fastlog import candump_batches  # imports numba: only when asked for
+        from tirevs.logs.fastcandump import candump_batches  # imports numba: only when asked for
         return self._reading(lambda stream: candump_batches(self, stream))
 
     def _reading(self, body: Callable[[IO[bytes]], Iterator[Any]]) -> Iterator[Any]:

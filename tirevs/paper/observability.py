@@ -42,7 +42,7 @@ import sympy as sp
 
 from tirevs import model
 from tirevs.model import N_STATES, STATE_NAMES, STATE_UNITS, ModelParams
-from tirevs.simulator import SimResult
+from tirevs.sim.simulator import SimResult
 
 #: number of outputs p and of stacked blocks n in eq. (16)
 N_OUTPUTS = 2
@@ -513,7 +513,7 @@ def observability_along(result: SimResult, params: ModelParams, n_points: int = 
     Parameters
     ----------
     result : SimResult
-        A plant run (:func:`tirevs.simulator.simulate`); its true states and torque are used.
+        A plant run (:func:`tirevs.sim.simulator.simulate`); its true states and torque are used.
     params : ModelParams
         Parameters of the model under test (usually the plant's, ``scenario.plant_params()``).
     n_points : int

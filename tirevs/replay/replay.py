@@ -2,8 +2,8 @@
 
 Replay
 ------
-:func:`replay` feeds each log through a fresh :class:`~tirevs.engine.Engine` exactly as the
-daemon (:mod:`tirevs.service`) would have seen it, deterministically and as fast as the CPU
+:func:`replay` feeds each log through a fresh :class:`~tirevs.engine.engine.Engine` exactly as the
+daemon (:mod:`tirevs.daemon.service`) would have seen it, deterministically and as fast as the CPU
 allows (no threads; the only time is the log's):
 
 * The daemon opens its bus with the codec's receive filters (the input PGNs, any source
@@ -75,11 +75,11 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from tirevs.canlog import FORMATS, LogReader, format_candump_line, open_log
-from tirevs.codec import PGN_CCVS1, PGN_EBC2, PGN_EEC1, PGN_ETC2, PGN_HRW, PGN_ID_MASK, PGN_VDS
+from tirevs.logs.reader import FORMATS, LogReader, format_candump_line, open_log
+from tirevs.j1939.codec import PGN_CCVS1, PGN_EBC2, PGN_EEC1, PGN_ETC2, PGN_HRW, PGN_ID_MASK, PGN_VDS
 from tirevs.config import ServiceConfig
-from tirevs.engine import GAP_RESEED_S, POLL_CLOCK_BACK_S, Engine, WheelReport
-from tirevs.ingest import IDLE
+from tirevs.engine.engine import GAP_RESEED_S, POLL_CLOCK_BACK_S, Engine, WheelReport
+from tirevs.engine.kernel import IDLE
 from tirevs.errors import TirevsError
 
 __all__ = [
@@ -651,7 +651,7 @@ def replay(config: ServiceConfig, log_paths: Sequence[str | os.PathLike], *,
     out_dir : path
         Folder of the outputs (created).
     fmt : str, optional
-        Force the log format (one of :data:`tirevs.canlog.FORMATS`), else detected per file.
+        Force the log format (one of :data:`tirevs.logs.reader.FORMATS`), else detected per file.
     strict : bool
         Stop at the first malformed line (:class:`~tirevs.errors.LogFormatError`).
     merge_inputs : bool

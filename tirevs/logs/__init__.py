@@ -1,0 +1,1 @@
+"""CAN log files: reading every format tirevs accepts, writing candump ``-L``."""

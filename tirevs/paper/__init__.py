@@ -1,0 +1,1 @@
+"""Reproducing the paper: Table III, the metric (19), the observability rank test."""
