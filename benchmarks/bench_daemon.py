@@ -52,8 +52,8 @@ except ImportError:  # not installed: run from the source tree
     sys.path.insert(0, str(ROOT))
 
 from tirevs.config import load_service_config
-from tirevs.engine.engine import Engine
 from tirevs.daemon.service import Service
+from tirevs.engine.engine import Engine
 
 CONFIG = ROOT / "configs" / "paper-truck-virtual.yaml"
 IN_DB = cantools.database.load_file(str(ROOT / "dbc" / "tirevs-inputs.dbc"),

@@ -42,8 +42,8 @@ try:
 except ImportError:  # not installed: run from the source tree
     sys.path.insert(0, str(ROOT))
 
-from tirevs.logs.reader import open_log
 from tirevs.config import load_service_config
+from tirevs.logs.reader import open_log
 from tirevs.replay.replay import replay
 
 CONFIG = ROOT / "configs" / "paper-truck-virtual.yaml"
@@ -143,8 +143,8 @@ def make_log(path: Path, minutes: float = 60.0, seed: int = 1) -> int:
 def engine_only(config, log: Path) -> tuple[list, callable]:
     """The input frames of the log, pre-read, and a run of the bare engine over them
     (``on_frame`` then ``poll`` per frame, nothing written): the floor of any replay."""
-    from tirevs.j1939.codec import PGN_ID_MASK
     from tirevs.engine.engine import Engine
+    from tirevs.j1939.codec import PGN_ID_MASK
 
     keys = {pgn << 8 for pgn in Engine(config).codec.input_pgns}
     frames = [f for f in open_log(log) if f[1] & PGN_ID_MASK in keys]

@@ -17,9 +17,9 @@ import time
 
 import numpy as np
 
-from tirevs.sim import simulator
 from tirevs.estimators import ESTIMATORS, make_estimator
 from tirevs.paper.reproduce import reproduce
+from tirevs.sim import simulator
 from tirevs.sim.simulator import PAPER_SCENARIO, load_scenario, simulate
 
 

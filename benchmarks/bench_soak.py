@@ -59,9 +59,10 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from faults.outputs import EST_OK, OutputChecker  # noqa: E402
 from faults.scenarios import random_frame  # noqa: E402
-from tirevs.sim.bussim import BusSimulator  # noqa: E402
+
 from tirevs.config import load_service_config  # noqa: E402
 from tirevs.engine.engine import Engine  # noqa: E402
+from tirevs.sim.bussim import BusSimulator  # noqa: E402
 from tirevs.sim.simulator import PressureEvent, SpeedProfile, load_scenario  # noqa: E402
 
 CONFIG = ROOT / "configs" / "paper-truck-virtual.yaml"

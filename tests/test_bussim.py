@@ -18,6 +18,21 @@ import numpy as np
 import pytest
 
 from tirevs import model
+from tirevs.config import CONFIG_DIR, load_service_config
+from tirevs.errors import ConfigError
+from tirevs.j1939.codec import Codec, Ebc2Frame, Eec1Frame, Etc2Frame, HrwFrame
+from tirevs.j1939.ids import (
+    PGN_CCVS1,
+    PGN_EBC2,
+    PGN_EEC1,
+    PGN_ETC2,
+    PGN_HRW,
+    PGN_TIRE1,
+    PGN_TIRE2,
+    PGN_TIREVS_EST,
+    PGN_VDS,
+    pgn_of,
+)
 from tirevs.sim.bussim import (
     BACKGROUND,
     DEFAULT_EPOCH_S,
@@ -29,25 +44,6 @@ from tirevs.sim.bussim import (
     send_to_bus,
     write_candump_log,
 )
-from tirevs.j1939.codec import (
-    PGN_CCVS1,
-    PGN_EBC2,
-    PGN_EEC1,
-    PGN_ETC2,
-    PGN_HRW,
-    PGN_TIRE1,
-    PGN_TIRE2,
-    PGN_TIREVS_EST,
-    PGN_VDS,
-    Codec,
-    Ebc2Frame,
-    Eec1Frame,
-    Etc2Frame,
-    HrwFrame,
-    pgn_of,
-)
-from tirevs.config import CONFIG_DIR, load_service_config
-from tirevs.errors import ConfigError
 from tirevs.sim.simulator import Measurement, PressureEvent, SpeedProfile, simulate
 
 pytestmark = pytest.mark.timeout(60)

@@ -13,8 +13,8 @@ from pathlib import Path
 import can
 import pytest
 
-from tirevs.logs.reader import FORMATS, detect_format, format_candump_line, open_log, read_frames
 from tirevs.errors import LogFormatError, TirevsError
+from tirevs.logs.reader import FORMATS, detect_format, format_candump_line, open_log, read_frames
 
 FIX = Path(__file__).resolve().parent / "fixtures"
 pytestmark = pytest.mark.timeout(60)

@@ -12,15 +12,19 @@ import time
 from pathlib import Path
 
 import pytest
+from framegen import frames_from_sim
+from scenarios import short
 
-from tirevs.engine.checkpoint import (CheckpointError, WheelCheckpoint, read_checkpoint,
-                               remove_leftovers, write_checkpoint)
 from tirevs.config import load_service_config
+from tirevs.engine.checkpoint import (
+    CheckpointError,
+    WheelCheckpoint,
+    read_checkpoint,
+    remove_leftovers,
+    write_checkpoint,
+)
 from tirevs.engine.engine import Engine
 from tirevs.sim.simulator import simulate
-
-from scenarios import short
-from framegen import frames_from_sim
 
 ROOT = Path(__file__).resolve().parent.parent
 WHEELS = [WheelCheckpoint(0x10, 31.5, 8.31, 0.4, 0.01, 2),

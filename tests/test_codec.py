@@ -15,8 +15,8 @@ import cantools
 import numpy as np
 import pytest
 
+from tirevs.errors import DbcError
 from tirevs.j1939.codec import (
-    PGN_ID_MASK,
     Ccvs1Frame,
     Codec,
     Ebc2Frame,
@@ -26,9 +26,8 @@ from tirevs.j1939.codec import (
     Rejected,
     RejectReason,
     VdsFrame,
-    tire_location_code,
 )
-from tirevs.errors import DbcError
+from tirevs.j1939.ids import PGN_ID_MASK, tire_location_code
 
 pytestmark = pytest.mark.timeout(10)
 

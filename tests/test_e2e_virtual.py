@@ -22,9 +22,9 @@ import cantools
 import numpy as np
 import pytest
 
-from tirevs.sim.bussim import BusSimulator
 from tirevs.config import load_service_config
 from tirevs.daemon.service import Service
+from tirevs.sim.bussim import BusSimulator
 from tirevs.sim.simulator import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent

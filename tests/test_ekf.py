@@ -7,12 +7,11 @@ import math
 
 import numpy as np
 import pytest
+from scenarios import DROP, short
 
 from tirevs.datatypes import Sample
 from tirevs.estimators import InitialGuess, make_estimator
 from tirevs.sim.simulator import simulate
-
-from scenarios import DROP, short
 
 MISMATCH = {
     "case4": {"tau0_s": 2000.0, "tau_inf_s": 1000.0},

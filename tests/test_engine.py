@@ -8,13 +8,12 @@ from pathlib import Path
 import cantools
 import numpy as np
 import pytest
+from framegen import frames_from_sim
+from scenarios import short
 
 from tirevs.config import load_service_config
 from tirevs.engine.engine import Engine
 from tirevs.sim.simulator import PressureEvent, simulate
-
-from scenarios import short
-from framegen import frames_from_sim
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "paper-truck-virtual.yaml"
@@ -275,9 +274,12 @@ def test_input_sources_are_checked(tmp_path):
 
 
 def test_repeated_events_are_logged_rate_limited(caplog):
-    from tirevs.engine.engine import EVENT_LOG_PERIOD_S, _EventLog
-    event = _EventLog()
-    with caplog.at_level("WARNING", logger="tirevs.engine.engine"):
+    import logging
+
+    from tirevs.engine.engine import EVENT_LOG_PERIOD_S
+    from tirevs.ratelimit import RateLimitedLog
+    event = RateLimitedLog(logging.getLogger("tirevs.test"), logging.WARNING, EVENT_LOG_PERIOD_S)
+    with caplog.at_level("WARNING", logger="tirevs.test"):
         for k in range(1000):  # one a millisecond for a second, then one 20 s later
             event(k * 1e-3, "clock jumped at %.3f", k * 1e-3)
         event(1.0 + 2 * EVENT_LOG_PERIOD_S, "clock jumped at %.3f", 21.0)

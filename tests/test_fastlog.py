@@ -18,10 +18,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tirevs.logs import reader as canlog
-from tirevs.logs.reader import LogReader, open_log
 from tirevs.errors import LogFormatError
+from tirevs.logs import reader as canlog
 from tirevs.logs.fastcandump import FrameBatch
+from tirevs.logs.reader import LogReader, open_log
 
 FIX = Path(__file__).resolve().parent / "fixtures"
 pytestmark = pytest.mark.timeout(120)

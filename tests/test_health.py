@@ -28,7 +28,6 @@ import yaml
 
 from tirevs.cli import main
 from tirevs.config import load_service_config
-from tirevs.errors import ConfigError, TirevsError
 from tirevs.daemon.health import (
     DEFAULT_MAX_AGE_S,
     STATUS_FORMAT,
@@ -41,6 +40,7 @@ from tirevs.daemon.health import (
     write_status,
 )
 from tirevs.daemon.service import Service
+from tirevs.errors import ConfigError, TirevsError
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "paper-truck-virtual.yaml"

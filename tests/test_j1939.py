@@ -10,16 +10,15 @@ from pathlib import Path
 
 import can
 import pytest
+from framegen import frames_from_sim
+from scenarios import short
 
 from tirevs.config import load_service_config
-from tirevs.engine.engine import Engine
-from tirevs.j1939.address import (NULL_ADDRESS, AddressClaimer, ClaimState, J1939Name, TokenBucket,
-                          pdu1_id)
 from tirevs.daemon.service import Service
+from tirevs.engine.engine import Engine
+from tirevs.j1939.address import AddressClaimer, ClaimState, J1939Name, TokenBucket
+from tirevs.j1939.ids import NULL_ADDRESS, j1939_id
 from tirevs.sim.simulator import simulate
-
-from scenarios import short
-from framegen import frames_from_sim
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "paper-truck-virtual.yaml"
@@ -50,15 +49,15 @@ def test_claim_state_machine():
     c.poll(0.25)
     assert c.may_send
     # a weaker contender gets our claim again; a request is answered with it
-    assert c.on_frame(pdu1_id(60928, 0xFF, 0x33), WEAKER.to_bytes(), 1.0) == [(arb, data)]
-    assert c.on_frame(pdu1_id(59904, 0x33, 0x80), b"\x00\xee\x00", 1.1) == [(arb, data)]
-    assert c.on_frame(pdu1_id(59904, 0x44, 0x80), b"\x00\xee\x00", 1.1) == []
+    assert c.on_frame(j1939_id(60928, 0x33, 6, 0xFF), WEAKER.to_bytes(), 1.0) == [(arb, data)]
+    assert c.on_frame(j1939_id(59904, 0x80, 6, 0x33), b"\x00\xee\x00", 1.1) == [(arb, data)]
+    assert c.on_frame(j1939_id(59904, 0x80, 6, 0x44), b"\x00\xee\x00", 1.1) == []
     assert c.may_send
     # a stronger one takes the address: "cannot claim" from the null address, then silence
-    [(arb2, data2)] = c.on_frame(pdu1_id(60928, 0xFF, 0x33), STRONGER.to_bytes(), 2.0)
+    [(arb2, data2)] = c.on_frame(j1939_id(60928, 0x33, 6, 0xFF), STRONGER.to_bytes(), 2.0)
     assert arb2 & 0xFF == NULL_ADDRESS and data2 == OURS.to_bytes()
     assert c.state is ClaimState.LOST and not c.may_send
-    assert c.on_frame(pdu1_id(59904, 0xFF, 0x80), b"\x00\xee\x00", 3.0) == [(arb2, data2)]
+    assert c.on_frame(j1939_id(59904, 0x80, 6, 0xFF), b"\x00\xee\x00", 3.0) == [(arb2, data2)]
 
 
 def _engine_run(extra=(), **output):
@@ -82,13 +81,13 @@ def test_engine_claims_before_anything_else_and_yields_to_a_stronger_name():
     assert out[0].kind == "claim" and out[0].arbitration_id == 0x18EEFF33
     assert all(f.t_s >= out[0].t_s + 0.25 for f in out[1:])
     assert sum(f.kind == "estimate" for f in out) > 150
-    contender = (5.0, pdu1_id(60928, 0xFF, 0x33), STRONGER.to_bytes())
+    contender = (5.0, j1939_id(60928, 0x33, 6, 0xFF), STRONGER.to_bytes())
     eng, out = _engine_run([contender])
     after = [f for f in out if f.t_s >= 5.0]
     assert [f.kind for f in after] == ["claim"]
     assert after[0].arbitration_id & 0xFF == NULL_ADDRESS
     assert eng.claimer.lost_to == STRONGER.value
-    weaker = (5.0, pdu1_id(60928, 0xFF, 0x33), WEAKER.to_bytes())
+    weaker = (5.0, j1939_id(60928, 0x33, 6, 0xFF), WEAKER.to_bytes())
     eng, out = _engine_run([weaker])
     after = [f for f in out if f.t_s >= 5.0]
     assert after[0].kind == "claim" and after[0].arbitration_id == 0x18EEFF33
@@ -143,7 +142,7 @@ def test_contending_node_on_the_virtual_bus(contender, silenced):
                 if sum(m.arbitration_id >> 8 & 0xFFFF == 0xFF42 for m in seen) >= 4:
                     break
         assert seen[0].arbitration_id == 0x18EEFF33
-        peer.send(can.Message(arbitration_id=pdu1_id(60928, 0xFF, 0x33),
+        peer.send(can.Message(arbitration_id=j1939_id(60928, 0x33, 6, 0xFF),
                               data=contender.to_bytes(), is_extended_id=True))
         after = []
         end = time.monotonic() + 1.5

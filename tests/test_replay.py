@@ -7,10 +7,10 @@ import argparse
 import csv
 import dataclasses
 import gzip
-import random
 import io
 import itertools
 import math
+import random
 import threading
 from pathlib import Path
 
@@ -18,9 +18,9 @@ import can
 import cantools
 import pytest
 
-from tirevs.logs.reader import read_frames
 from tirevs.config import load_service_config
 from tirevs.errors import LogFormatError, TirevsError
+from tirevs.logs.reader import read_frames
 from tirevs.replay.replay import (
     CSV_COLUMNS,
     exit_code,

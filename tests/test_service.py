@@ -35,9 +35,9 @@ import cantools
 import pytest
 
 from tirevs.config import load_service_config
+from tirevs.daemon.service import Service, run_service
 from tirevs.engine.engine import Engine, WheelReport
 from tirevs.errors import TirevsError
-from tirevs.daemon.service import Service, run_service
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "paper-truck-virtual.yaml"

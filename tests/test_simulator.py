@@ -7,13 +7,18 @@ import math
 
 import numpy as np
 import pytest
+from scenarios import short
 
 from tirevs import model
 from tirevs.errors import ConfigError
-from tirevs.sim.simulator import (Measurement, Noise, PressureEvent, SpeedProfile, load_scenario,
-                              simulate)
-
-from scenarios import short
+from tirevs.sim.simulator import (
+    Measurement,
+    Noise,
+    PressureEvent,
+    SpeedProfile,
+    load_scenario,
+    simulate,
+)
 
 
 def test_speed_held_and_pressure_follows_temperature(paper_scenario):

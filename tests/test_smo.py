@@ -12,16 +12,20 @@ import math
 
 import numpy as np
 import pytest
+from scenarios import DROP, short
 
 from tirevs import model
 from tirevs.datatypes import Sample
-from tirevs.model import BAR_TO_PA, ModelParams
 from tirevs.estimators import InitialGuess, make_estimator
-from tirevs.estimators.smo import (CorrectedSlidingModeObserver, SlidingModeObserver, SmoGains,
-                                  design_gains, sensitivities)
+from tirevs.estimators.smo import (
+    CorrectedSlidingModeObserver,
+    SlidingModeObserver,
+    SmoGains,
+    design_gains,
+    sensitivities,
+)
+from tirevs.model import BAR_TO_PA, ModelParams
 from tirevs.sim.simulator import simulate
-
-from scenarios import DROP, short
 
 pytestmark = pytest.mark.timeout(120)
 

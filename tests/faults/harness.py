@@ -63,10 +63,10 @@ import cantools
 import numpy as np
 from can.interfaces.virtual import VirtualBus
 
-from tirevs.sim.bussim import BusSimulator
 from tirevs.config import ServiceConfig, load_service_config
-from tirevs.engine.engine import Engine
 from tirevs.daemon.service import Service
+from tirevs.engine.engine import Engine
+from tirevs.sim.bussim import BusSimulator
 from tirevs.sim.simulator import load_scenario
 
 from .outputs import OutputChecker

@@ -24,13 +24,32 @@ from pathlib import Path
 
 import can
 
-from tirevs.engine.checkpoint import CheckpointError, WheelCheckpoint, read_checkpoint, write_checkpoint
-from tirevs.engine.engine import Engine
 from tirevs.daemon.service import run_service
+from tirevs.engine.checkpoint import (
+    CheckpointError,
+    WheelCheckpoint,
+    read_checkpoint,
+    write_checkpoint,
+)
+from tirevs.engine.engine import Engine
 
 from . import faultbus
-from .harness import (HRW_BYTES, INPUTS, OUR_SA, PGN_CCVS1, PGN_EEC1, PGN_ETC2, PGN_HRW,
-                      FaultRun, Outcome, Tx, Window, make_config, new_channel, pgn_of)
+from .harness import (
+    HRW_BYTES,
+    INPUTS,
+    OUR_SA,
+    PGN_CCVS1,
+    PGN_EEC1,
+    PGN_ETC2,
+    PGN_HRW,
+    FaultRun,
+    Outcome,
+    Tx,
+    Window,
+    make_config,
+    new_channel,
+    pgn_of,
+)
 
 #: the daemon's input PGNs (HRW, EBC2, CCVS1, VDS, EEC1, ETC2)
 INPUT_PGNS = (0xFE6E, 0xFEBF, 0xFEF1, 0xFEE8, 0xF004, 0xF005)

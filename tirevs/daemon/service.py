@@ -99,13 +99,19 @@ from typing import Any, NamedTuple
 
 import can
 
-from tirevs.engine.checkpoint import (CheckpointError, WheelCheckpoint, read_checkpoint,
-                               remove_leftovers, write_checkpoint)
 from tirevs.config import ServiceConfig, load_service_config
-from tirevs.engine.engine import Engine, OutFrame, WheelReport
-from tirevs.errors import TirevsError
 from tirevs.daemon.health import StatusWriter
-from tirevs.engine.warning import EXTREME_UNDER, NO_WARNING, NOT_AVAILABLE, UNDER
+from tirevs.engine.checkpoint import (
+    CheckpointError,
+    WheelCheckpoint,
+    read_checkpoint,
+    remove_leftovers,
+    write_checkpoint,
+)
+from tirevs.engine.engine import Engine, OutFrame, WheelReport
+from tirevs.engine.warning import level_name
+from tirevs.errors import TirevsError
+from tirevs.ratelimit import RateLimitedLog
 
 __all__ = [
     "BUS_REOPEN_AFTER_ERRORS",
@@ -159,8 +165,6 @@ REOPEN_BACKOFF_S = (0.1, 5.0)
 
 _STOP = object()  # sentinel that wakes a consumer blocked on a queue
 
-_LEVEL_NAMES = {NO_WARNING: "no warning", UNDER: "under pressure",
-                EXTREME_UNDER: "extreme under pressure", NOT_AVAILABLE: "not available"}
 
 
 class RxFrame(NamedTuple):
@@ -178,34 +182,6 @@ class RxFrame(NamedTuple):
     is_error: bool
     is_fd: bool
     rx_mono_s: float  #: the service clock (monotonic) [s] when the Notifier delivered it
-
-
-class _RateLimitedLog:
-    """Log the first occurrence at once, then at most one line per ``period_s`` with the
-    number of occurrences in between. Each instance is used by one thread only."""
-
-    __slots__ = ("_clock", "_level", "_logger", "_next", "_period_s", "_suppressed")
-
-    def __init__(self, logger: logging.Logger, level: int, clock: Callable[[], float],
-                 period_s: float = LOG_PERIOD_S) -> None:
-        self._logger = logger
-        self._level = level
-        self._period_s = period_s
-        self._clock = clock
-        self._next = -float("inf")
-        self._suppressed = 0
-
-    def __call__(self, msg: str, *args: object) -> None:
-        now = self._clock()
-        if now < self._next:
-            self._suppressed += 1
-            return
-        if self._suppressed:
-            msg += " (%d more in the last %.0f s)"
-            args += (self._suppressed, self._period_s)
-            self._suppressed = 0
-        self._next = now + self._period_s
-        self._logger.log(self._level, msg, *args)
 
 
 class _QueueListener(can.Listener):
@@ -235,8 +211,8 @@ class _QueueListener(can.Listener):
         self.last_error: str | None = None
         self.fatal: str | None = None  #: the first exception that was not a bus error
         self._consecutive_errors = 0
-        self._log_drop = _RateLimitedLog(log, logging.WARNING, clock)
-        self._log_error = _RateLimitedLog(log, logging.ERROR, clock)
+        self._log_drop = RateLimitedLog(log, logging.WARNING, LOG_PERIOD_S)
+        self._log_error = RateLimitedLog(log, logging.ERROR, LOG_PERIOD_S)
 
     def rearm(self) -> None:
         """Before a new Notifier starts on a reopened bus (observer thread, no Notifier)."""
@@ -254,7 +230,7 @@ class _QueueListener(can.Listener):
                               msg.is_fd, self._clock()))
         except queue.Full:
             self.dropped += 1
-            self._log_drop("receive queue full (service.queue_size): frame dropped, "
+            self._log_drop(self._clock(), "receive queue full (service.queue_size): frame dropped, "
                            "%d dropped so far", self.dropped)
 
     def on_error(self, exc: Exception) -> None:
@@ -273,7 +249,7 @@ class _QueueListener(can.Listener):
         self.errors += 1
         self.last_error = f"{type(exc).__name__}: {exc}"
         self._consecutive_errors += 1
-        self._log_error("CAN receive error: %s (%d so far)", self.last_error, self.errors)
+        self._log_error(self._clock(), "CAN receive error: %s (%d so far)", self.last_error, self.errors)
         if self._consecutive_errors == BUS_REOPEN_AFTER_ERRORS and self.bus_failed is not None:
             self.bus_failed.set()
         if self._consecutive_errors > 1:
@@ -320,7 +296,7 @@ class _CheckpointWriter:
         self.errors = 0  #: writes that failed
         self.last_error: str | None = None
         self.last_write_s: float | None = None  #: how long the last write took [s]
-        self._log_error = _RateLimitedLog(log, logging.ERROR, time.monotonic)
+        self._log_error = RateLimitedLog(log, logging.ERROR, LOG_PERIOD_S)
 
     def start(self, name: str) -> None:
         self._thread = threading.Thread(target=self._run, daemon=True, name=name)
@@ -375,7 +351,7 @@ class _CheckpointWriter:
         except OSError as exc:
             self.errors += 1
             self.last_error = f"{self.path}: {exc.strerror or exc}"
-            self._log_error("cannot write the checkpoint %s (%d failed so far); the previous "
+            self._log_error(time.monotonic(), "cannot write the checkpoint %s (%d failed so far); the previous "
                             "one is kept", self.last_error, self.errors)
         else:
             self.writes += 1
@@ -437,7 +413,7 @@ class Service:
         self._reopen_attempts = 0  # observer thread: attempts since the last frame received
         self._next_reopen = -math.inf
         self._frames_at_reopen = 0
-        self._log_reopen = _RateLimitedLog(log, logging.ERROR, clock)
+        self._log_reopen = RateLimitedLog(log, logging.ERROR, LOG_PERIOD_S)
         self._checkpointer: _CheckpointWriter | None = None  # made in start()
         self._bad_input_seen: dict[str, int] = {}  # observer thread: counts logged so far
         # created in start(), named after the bus so that several services can be told apart
@@ -450,7 +426,7 @@ class Service:
         self._reports: tuple[WheelReport, ...] = ()
         self._bus_time_s: float | None = None
         self._tx_dropped = 0
-        self._log_tx_drop = _RateLimitedLog(log, logging.WARNING, clock)
+        self._log_tx_drop = RateLimitedLog(log, logging.WARNING, LOG_PERIOD_S)
         # written by the publisher thread only
         self._sent = 0
         self._send_errors = 0  # failed attempts
@@ -786,7 +762,7 @@ class Service:
         try:
             bus = self._open_bus()
         except TirevsError as exc:
-            self._log_reopen("%s; next attempt in %.1f s (attempt %d)", exc, delay,
+            self._log_reopen(self._clock(), "%s; next attempt in %.1f s (attempt %d)", exc, delay,
                              self._reopen_attempts)
             return
         listener.rearm()
@@ -863,7 +839,7 @@ class Service:
                 put((queued, f))
             except queue.Full:
                 self._tx_dropped += 1
-                self._log_tx_drop("send queue full: frame not sent, %d so far",
+                self._log_tx_drop(self._clock(), "send queue full: frame not sent, %d so far",
                                   self._tx_dropped)
 
     def _snapshot_stats(self) -> None:
@@ -884,7 +860,7 @@ class Service:
     def _on_warning(self, report: WheelReport) -> None:
         log.warning("wheel %s (location 0x%02X): %s, %.0f kPa (%.1f %% below reference)",
                     report.name, report.location,
-                    _LEVEL_NAMES.get(report.warning, str(report.warning)),
+                    level_name(report.warning),
                     report.estimate.pressure_pa / 1000.0, 100.0 * report.loss_fraction)
 
     def _shutdown(self) -> None:
@@ -953,8 +929,8 @@ class Service:
         get = self._tx.get
         clock = self._clock
         stop = self._stop
-        log_error = _RateLimitedLog(log, logging.ERROR, clock)
-        log_drop = _RateLimitedLog(log, logging.WARNING, clock)
+        log_error = RateLimitedLog(log, logging.ERROR, LOG_PERIOD_S)
+        log_drop = RateLimitedLog(log, logging.WARNING, LOG_PERIOD_S)
         failures = 0  # failed attempts in a row, across frames: the back-off grows with it
         give_up = False  # after a failure once stopping: do not hold the shutdown up
         while True:
@@ -972,7 +948,7 @@ class Service:
             while True:
                 if clock() - queued > max_age:
                     self._send_expired += 1
-                    log_drop("%s frame not sent: older than %g s when its turn came (%d "
+                    log_drop(clock(), "%s frame not sent: older than %g s when its turn came (%d "
                              "dropped so far; last send error: %s)", f.kind, max_age,
                              self._send_expired, self._last_send_error)
                     break
@@ -982,7 +958,7 @@ class Service:
                     failures += 1
                     self._send_errors += 1
                     self._last_send_error = f"{type(exc).__name__}: {exc}"
-                    log_error("CAN send failed: %s (%d so far)", self._last_send_error,
+                    log_error(clock(), "CAN send failed: %s (%d so far)", self._last_send_error,
                               self._send_errors)
                     if stop.is_set() or retries == SEND_RETRIES:
                         give_up = stop.is_set()
@@ -1083,7 +1059,7 @@ class Service:
 def _wheel_dict(r: WheelReport) -> dict:
     e = r.estimate
     return {"name": r.name, "location": r.location, "valid": r.valid, "reason": r.reason,
-            "warning": r.warning, "warning_name": _LEVEL_NAMES.get(r.warning, str(r.warning)),
+            "warning": r.warning, "warning_name": level_name(r.warning),
             "pressure_kpa": e.pressure_pa / 1000.0 if r.valid else None,
             "temperature_degc": e.temperature_degc if r.valid else None,
             "quality": r.quality}

@@ -30,15 +30,27 @@ from typing import Callable
 
 import numpy as np
 
+from tirevs.config import ServiceConfig, WheelConfig
+from tirevs.datatypes import NAN, Estimate, Sample
 from tirevs.engine import kernel as K
 from tirevs.engine.checkpoint import WheelCheckpoint, fingerprint
-from tirevs.j1939.codec import PGN_ID_MASK, Codec, Eec1Frame, Etc2Frame, HrwFrame, Rejected
-from tirevs.config import ServiceConfig, WheelConfig
-
-from tirevs.datatypes import NAN, Estimate, Sample
-from tirevs.j1939.address import (PGN_ADDRESS_CLAIMED, PGN_REQUEST, AddressClaimer, TokenBucket)
-from tirevs.estimators import Estimator, InitialGuess, make_estimator
 from tirevs.engine.warning import NO_WARNING, NOT_AVAILABLE, UNDER, UnderInflationMonitor
+from tirevs.estimators import Estimator, InitialGuess, make_estimator
+from tirevs.j1939.address import AddressClaimer, TokenBucket
+from tirevs.j1939.codec import Codec, Eec1Frame, Etc2Frame, HrwFrame, Rejected
+from tirevs.j1939.ids import (
+    INPUT_NAMES,
+    INPUT_PGNS,
+    PGN_ADDRESS_CLAIMED,
+    PGN_CCVS1,
+    PGN_EEC1,
+    PGN_ETC2,
+    PGN_HRW,
+    PGN_ID_MASK,
+    PGN_REQUEST,
+    PGN_VDS,
+)
+from tirevs.ratelimit import RateLimitedLog
 
 log = logging.getLogger(__name__)
 
@@ -66,33 +78,6 @@ JUMP_FORGET_S = 1.0
 SENDER_LOG_PERIOD_S = 60.0
 #: at most one log line per this much bus time for clock jumps, and per wheel for resets
 EVENT_LOG_PERIOD_S = 10.0
-
-
-class _EventLog:
-    """Log lines of an event that bad input can repeat at any rate: the first at once, then
-    at most one per ``period_s`` of bus time, each saying how many were not logged."""
-
-    __slots__ = ("period_s", "last", "skipped")
-
-    def __init__(self, period_s: float = EVENT_LOG_PERIOD_S) -> None:
-        self.period_s = period_s
-        self.last = -math.inf
-        self.skipped = 0
-
-    def __call__(self, t_s: float, msg: str, *args: object) -> None:
-        if self.last <= t_s < self.last + self.period_s:
-            self.skipped += 1
-            return
-        if self.skipped:
-            msg += f" ({self.skipped} more since the last such line, not logged)"
-        self.last, self.skipped = t_s, 0
-        log.warning(msg, *args)
-
-
-PGN_HRW, PGN_EBC2, PGN_CCVS1, PGN_VDS, PGN_EEC1, PGN_ETC2 = 65134, 65215, 65265, 65256, 61444, 61445
-_PGN_OF = {"HRW": PGN_HRW, "EBC2": PGN_EBC2, "CCVS1": PGN_CCVS1, "VDS": PGN_VDS,
-           "EEC1": PGN_EEC1, "ETC2": PGN_ETC2}
-_NAME_OF = {pgn: name for name, pgn in _PGN_OF.items()}
 
 
 @dataclass(frozen=True, slots=True)
@@ -269,7 +254,7 @@ class Engine:
         self._stale_s = {pgn: mult * cycle.get(pgn, DEFAULT_PERIOD_S)
                          for pgn in self.codec.input_pgns}
         ref_msg, ref_field = config.speed_reference.split(".")
-        self._v_pgn = _PGN_OF[ref_msg]
+        self._v_pgn = INPUT_PGNS[ref_msg]
         self._v_field = ref_field
         self._k_torque = config.torque.pct_to_wheel_nm_per_ratio
         self._wheels: list[_Wheel] = []
@@ -285,14 +270,15 @@ class Engine:
         self._speed_routes: dict[int, list[tuple[_Wheel, str]]] = {}
         for wh in self._wheels:
             msg, fld = wh.cfg.speed_signal.split(".")
-            self._speed_routes.setdefault(_PGN_OF[msg], []).append((wh, fld))
+            self._speed_routes.setdefault(INPUT_PGNS[msg], []).append((wh, fld))
         self._input_keys = frozenset(pgn << 8 for pgn in self.codec.input_pgns)
         self._init_compiled(config, cycle)
         self.stats = EngineStats(self._cnt)
         self._sender_changes_logged = 0
         self._sender_logged_at = -math.inf
-        self._log_jump = _EventLog()
-        self._log_reset = [_EventLog() for _ in self._wheels]
+        self._log_jump = RateLimitedLog(log, logging.WARNING, EVENT_LOG_PERIOD_S)
+        self._log_reset = [RateLimitedLog(log, logging.WARNING, EVENT_LOG_PERIOD_S)
+                           for _ in self._wheels]
         self._waiting: list[_Wheel] = list(self._wheels)  # not started yet (or again)
         self._clk[K.C_WAITING] = len(self._waiting)
         self._apply = self._make_apply()
@@ -350,7 +336,7 @@ class Engine:
         n_f = max(len(f) for _, f in tables.values())
         self._fi = np.zeros((len(pgns), n_f, 3), dtype=np.int64)
         self._ff = np.zeros((len(pgns), n_f, 2))
-        pinned = {_PGN_OF[name]: sa for name, sa in config.input_sources.items()}
+        pinned = {INPUT_PGNS[name]: sa for name, sa in config.input_sources.items()}
         routed = set(self._speed_routes) | {self._v_pgn}
         for pgn, k in self._slot.items():
             length, fields = tables[pgn]
@@ -505,7 +491,7 @@ class Engine:
         if self._sender_logged_at <= t_s < self._sender_logged_at + SENDER_LOG_PERIOD_S:
             return
         self._sender_logged_at = t_s
-        now = ", ".join(f"{_NAME_OF.get(pgn, pgn)} from 0x{self._si[k, K.I_SENDER] & 0xFF:02X}"
+        now = ", ".join(f"{INPUT_NAMES.get(pgn, pgn)} from 0x{self._si[k, K.I_SENDER] & 0xFF:02X}"
                         for pgn, k in self._slot.items() if self._si[k, K.I_SENDER] >= 0)
         log.info("an input's sender fell silent and another took over at %.3f s (%d sender "
                  "changes so far); inputs now: %s", t_s, n, now)
@@ -746,7 +732,7 @@ class Engine:
             return REASONS[6]
         if not wh.started:
             return REASONS[1]
-        speed_pgn = _PGN_OF[wh.cfg.speed_signal.split(".")[0]]
+        speed_pgn = INPUT_PGNS[wh.cfg.speed_signal.split(".")[0]]
         if now - wh.t_omega > self._stale_s[speed_pgn]:
             return REASONS[2]
         if now - self._t_v > self._stale_s[self._v_pgn]:

@@ -20,10 +20,10 @@ import math
 import numpy as np
 from numba import njit
 
-from tirevs.model import FASTMATH
 from tirevs.estimators.base import P_BOUNDS_BAR, S_X, T_BOUNDS_DEGC
 from tirevs.estimators.ekf import ekf_step
 from tirevs.estimators.smo import smo_step
+from tirevs.model import FASTMATH
 
 #: estimator kinds (their compiled step functions)
 KIND_EKF, KIND_SMO = 0, 1

@@ -26,6 +26,14 @@ NO_WARNING = 2
 UNDER = 3
 EXTREME_UNDER = 4
 NOT_AVAILABLE = 7
+#: the levels' names in logs, summaries and the status file
+LEVEL_NAMES = {NO_WARNING: "no warning", UNDER: "under pressure",
+               EXTREME_UNDER: "extreme under pressure", NOT_AVAILABLE: "not available"}
+
+
+def level_name(level: int) -> str:
+    """The name of an SPN 2587 level (its number for a code with no name)."""
+    return LEVEL_NAMES.get(level, str(level))
 
 
 @dataclass(frozen=True, slots=True)

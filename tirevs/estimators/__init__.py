@@ -28,10 +28,10 @@ from __future__ import annotations
 from dataclasses import fields
 from typing import Any, Mapping
 
-from tirevs.model import ModelParams
 from tirevs.estimators.base import Estimator, EstimatorResult, InitialGuess
 from tirevs.estimators.ekf import EkfGains, ExtendedKalmanFilter
 from tirevs.estimators.smo import CorrectedSlidingModeObserver, SlidingModeObserver, SmoGains
+from tirevs.model import ModelParams
 
 __all__ = ["ESTIMATORS", "EkfGains", "Estimator", "EstimatorResult", "ExtendedKalmanFilter",
            "InitialGuess", "SlidingModeObserver", "CorrectedSlidingModeObserver", "SmoGains",

@@ -11,7 +11,7 @@ from numba import njit
 
 from tirevs import model
 from tirevs.datatypes import Estimate, Sample
-from tirevs.model import FASTMATH, BAR_TO_PA, ModelParams
+from tirevs.model import BAR_TO_PA, FASTMATH, ModelParams
 
 NAN = math.nan
 

@@ -9,9 +9,17 @@ import numpy as np
 from numba import njit
 
 from tirevs import model
+from tirevs.estimators.base import (
+    S_HEAD,
+    S_T,
+    S_U,
+    S_X,
+    Estimator,
+    InitialGuess,
+    _hold,
+    _make_batch,
+)
 from tirevs.model import FASTMATH
-from tirevs.estimators.base import (S_HEAD, S_T, S_U, S_X, Estimator, InitialGuess, _hold,
-                                   _make_batch)
 
 # EKF gains vector layout
 (E_QV, E_QW, E_QT, E_QP, E_RV, E_RW, E_H, E_TAMB, E_JTAU, E_JTHR, E_JVAR, E_JHOLD,

@@ -49,9 +49,8 @@ import numpy as np
 from numba import njit
 
 from tirevs import model
+from tirevs.estimators.base import S_HEAD, S_T, S_U, S_VM, S_WM, S_X, Estimator, _hold, _make_batch
 from tirevs.model import FASTMATH, ModelParams
-from tirevs.estimators.base import (S_HEAD, S_T, S_U, S_VM, S_WM, S_X, Estimator, _hold,
-                                   _make_batch)
 
 # SMO gains vector layout
 (G_L1, G_L2, G_L3, G_L4, G_PHI1, G_PHI2, G_H, G_TAMB, G_TAU1, G_K4, G_PHI4, G_TAU2, G_TON,

@@ -18,10 +18,14 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
-PGN_ADDRESS_CLAIMED = 60928   # 0xEE00
-PGN_REQUEST = 59904           # 0xEA00
-GLOBAL_ADDRESS = 0xFF
-NULL_ADDRESS = 0xFE
+from tirevs.j1939.ids import (
+    GLOBAL_ADDRESS,
+    NULL_ADDRESS,
+    PGN_ADDRESS_CLAIMED,
+    PGN_REQUEST,
+    j1939_id,
+)
+
 CLAIM_WAIT_S = 0.25
 PRIORITY = 6
 
@@ -70,11 +74,6 @@ class J1939Name:
         return self.value.to_bytes(8, "little")
 
 
-def pdu1_id(pgn: int, destination: int, source: int, priority: int = PRIORITY) -> int:
-    """29-bit identifier of a PDU1 (destination-specific) message."""
-    return (priority & 7) << 26 | (pgn & 0x3FF00) << 8 | (destination & 0xFF) << 8 | (source & 0xFF)
-
-
 class ClaimState(enum.Enum):
     CLAIMING = "claiming"
     CLAIMED = "claimed"
@@ -105,10 +104,10 @@ class AddressClaimer:
         return self.state is ClaimState.CLAIMED
 
     def _claim(self) -> tuple[int, bytes]:
-        return pdu1_id(PGN_ADDRESS_CLAIMED, GLOBAL_ADDRESS, self.address), self.name.to_bytes()
+        return j1939_id(PGN_ADDRESS_CLAIMED, self.address, PRIORITY, GLOBAL_ADDRESS), self.name.to_bytes()
 
     def _cannot_claim(self) -> tuple[int, bytes]:
-        return pdu1_id(PGN_ADDRESS_CLAIMED, GLOBAL_ADDRESS, NULL_ADDRESS), self.name.to_bytes()
+        return j1939_id(PGN_ADDRESS_CLAIMED, NULL_ADDRESS, PRIORITY, GLOBAL_ADDRESS), self.name.to_bytes()
 
     def start(self, t_s: float) -> list[tuple[int, bytes]]:
         """Begin (or begin again) the claim at bus time ``t_s``."""

@@ -9,11 +9,6 @@ a decode, J1939 rules and frozen record included, costs about 2-3 us (about half
 building the record), less than cantools' decode followed by the same rules, and an encode
 about a quarter of cantools' ``encode_message``; ``benchmarks/bench_codec.py`` measures it.
 
-Identifiers
------------
-A PGN is sent by whichever ECU owns it, so frames are matched on the PGN alone: the id is
-masked with :data:`PGN_ID_MASK` (``0x03FFFF00``, dropping priority and source address).
-
 Not available and error values (J1939)
 --------------------------------------
 In a received field of 8 bits or more, the top 8 bits decide: ``0xFF`` is *not available*,
@@ -89,18 +84,22 @@ from typing import ClassVar, Final, TypeAlias
 import cantools
 
 from tirevs.errors import DbcError
+from tirevs.j1939.ids import (
+    PGN_CCVS1,
+    PGN_EBC2,
+    PGN_EEC1,
+    PGN_ETC2,
+    PGN_HRW,
+    PGN_ID_MASK,
+    PGN_TIRE1,
+    PGN_TIRE2,
+    PGN_TIREVS_EST,
+    PGN_VDS,
+    pgn_of,
+    source_address_of,
+)
 
 __all__ = [
-    "PGN_CCVS1",
-    "PGN_EBC2",
-    "PGN_EEC1",
-    "PGN_ETC2",
-    "PGN_HRW",
-    "PGN_ID_MASK",
-    "PGN_TIRE1",
-    "PGN_TIRE2",
-    "PGN_TIREVS_EST",
-    "PGN_VDS",
     "Ccvs1Frame",
     "Codec",
     "DecodeResult",
@@ -112,25 +111,9 @@ __all__ = [
     "RejectReason",
     "Rejected",
     "VdsFrame",
-    "pgn_of",
-    "source_address_of",
-    "tire_location_code",
 ]
 
 NAN: Final = math.nan
-
-PGN_ID_MASK: Final = 0x03FFFF00
-"""Bits of a 29-bit J1939 identifier that carry the PGN (data page bits included)."""
-
-PGN_EBC2: Final = 65215
-PGN_HRW: Final = 65134
-PGN_CCVS1: Final = 65265
-PGN_VDS: Final = 65256
-PGN_EEC1: Final = 61444
-PGN_ETC2: Final = 61445
-PGN_TIRE1: Final = 65268
-PGN_TIRE2: Final = 64578
-PGN_TIREVS_EST: Final = 65346
 
 _KMH: Final = 1.0 / 3.6  # [m/s] per [km/h]
 _DEG: Final = math.pi / 180.0  # [rad] per [deg]
@@ -139,59 +122,6 @@ _KPA: Final = 1000.0  # [Pa] per [kPa]
 
 # The estimate's alive counter counts 0..14; 15 (all ones) is "not available".
 _COUNTER_MODULUS: Final = 15
-
-
-def pgn_of(arbitration_id: int) -> int:
-    """Return the PGN carried in a 29-bit J1939 identifier.
-
-    Parameters
-    ----------
-    arbitration_id : int
-        CAN identifier (priority, PGN, source address).
-
-    Returns
-    -------
-    int
-        ``(arbitration_id & 0x03FFFF00) >> 8``.
-    """
-    return (arbitration_id & PGN_ID_MASK) >> 8
-
-
-def source_address_of(arbitration_id: int) -> int:
-    """Return the source address (low byte) of a J1939 identifier."""
-    return arbitration_id & 0xFF
-
-
-def tire_location_code(axle: int, position: int) -> int:
-    """Return the J1939 tire location code (SPN 929) of a tire.
-
-    Parameters
-    ----------
-    axle : int
-        Axle index, front axle = 0, counted rearwards (0-15).
-    position : int
-        Tire position on the axle, counted from the left (0-15).
-
-    Returns
-    -------
-    int
-        ``axle << 4 | position``.
-
-    Raises
-    ------
-    ValueError
-        If either index is out of 0-15, or the code would fall in the J1939 reserved,
-        error or not-available range (0xFB-0xFF: axle 15, position 11 and above).
-    """
-    if not (0 <= axle <= 15 and 0 <= position <= 15):
-        raise ValueError(f"tire location axle {axle}, position {position}: each must be 0-15")
-    code = axle << 4 | position
-    if code > 0xFA:
-        raise ValueError(
-            f"tire location axle {axle}, position {position}: code 0x{code:02X} is reserved"
-            " by J1939 for error and not available"
-        )
-    return code
 
 
 # --------------------------------------------------------------------------------------------

@@ -31,9 +31,9 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
+from tirevs.errors import LogFormatError
 from tirevs.logs import reader as canlog
 from tirevs.logs.reader import CAN_EFF_MASK, CAN_SFF_MASK, Frame
-from tirevs.errors import LogFormatError
 
 if TYPE_CHECKING:
     from tirevs.logs.reader import LogReader

@@ -14,9 +14,35 @@ import numpy as np
 from numba import njit
 
 from tirevs.model.params import (
-    FASTMATH, I_ALPHA, I_AR, I_ARMEFF, I_BR, I_BT, I_CF, I_CRRS, I_CV, I_DRAG, I_FZ, I_J,
-    I_LAM0, I_M, I_MU0, I_PNOM, I_RL, I_SIGMA, I_SLIPEFF, I_SPEEDK, I_TA, I_TAU0, I_TAUINF,
-    I_TAUSIGN, I_TB1, I_TB2, I_TREF, I_VFLOOR, ModelParams,
+    FASTMATH,
+    I_ALPHA,
+    I_AR,
+    I_ARMEFF,
+    I_BR,
+    I_BT,
+    I_CF,
+    I_CRRS,
+    I_CV,
+    I_DRAG,
+    I_FZ,
+    I_J,
+    I_LAM0,
+    I_M,
+    I_MU0,
+    I_PNOM,
+    I_RL,
+    I_SIGMA,
+    I_SLIPEFF,
+    I_SPEEDK,
+    I_TA,
+    I_TAU0,
+    I_TAUINF,
+    I_TAUSIGN,
+    I_TB1,
+    I_TB2,
+    I_TREF,
+    I_VFLOOR,
+    ModelParams,
 )
 
 

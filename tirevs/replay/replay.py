@@ -75,12 +75,19 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from tirevs.logs.reader import FORMATS, LogReader, format_candump_line, open_log
-from tirevs.j1939.codec import PGN_CCVS1, PGN_EBC2, PGN_EEC1, PGN_ETC2, PGN_HRW, PGN_ID_MASK, PGN_VDS
 from tirevs.config import ServiceConfig
 from tirevs.engine.engine import GAP_RESEED_S, POLL_CLOCK_BACK_S, Engine, WheelReport
 from tirevs.engine.kernel import IDLE
+from tirevs.engine.warning import level_name
 from tirevs.errors import TirevsError
+from tirevs.j1939.ids import (
+    INPUT_NAMES,
+    INPUT_PGNS,
+    PGN_EEC1,
+    PGN_ETC2,
+    PGN_ID_MASK,
+)
+from tirevs.logs.reader import FORMATS, LogReader, format_candump_line, open_log
 
 __all__ = [
     "CSV_COLUMNS",
@@ -102,9 +109,6 @@ __all__ = [
 CSV_COLUMNS = ("timestamp", "wheel", "tire_location", "valid", "reason", "pressure_kpa",
                "temperature_degc", "radius_m", "crr", "warning", "loss_fraction", "quality",
                "v_mps", "omega_radps")
-INPUT_NAMES = {PGN_HRW: "HRW", PGN_EBC2: "EBC2", PGN_CCVS1: "CCVS1", PGN_VDS: "VDS",
-               PGN_EEC1: "EEC1", PGN_ETC2: "ETC2"}
-_PGN_BY_NAME = {v: k for k, v in INPUT_NAMES.items()}
 _FORMAT_SUFFIXES = (".log", ".asc", ".blf", ".trc", ".csv", ".mf4", ".txt", ".candump")
 
 
@@ -210,7 +214,7 @@ class ReplaySummary:
                      + (f"; {self.rate_limited} frames held back by the rate limit"
                         if self.rate_limited else ""))
         for t, wheel, level in self.warning_events:
-            lines.append(f"    +{t - self.first_s:.3f} s {wheel}: {_LEVELS.get(level, level)}")
+            lines.append(f"    +{t - self.first_s:.3f} s {wheel}: {level_name(level)}")
         wrote = [self.csv_path, self.log_path] + ([self.plot_path] if self.plot_path else [])
         lines.append(f"  wrote {', '.join(wrote)}")
         for w in self.warnings:
@@ -218,8 +222,6 @@ class ReplaySummary:
         return "\n".join(lines)
 
 
-_LEVELS = {2: "no warning", 3: "under pressure", 4: "extreme under pressure",
-           7: "not available"}
 
 
 def _size(n: int) -> str:
@@ -309,8 +311,8 @@ def output_paths(log_paths: Sequence[str | os.PathLike], out_dir: str | os.PathL
 
 
 def _used_pgns(config: ServiceConfig) -> set[int]:
-    used = {_PGN_BY_NAME[w.speed_signal.split(".")[0]] for w in config.wheels}
-    used.add(_PGN_BY_NAME[config.speed_reference.split(".")[0]])
+    used = {INPUT_PGNS[w.speed_signal.split(".")[0]] for w in config.wheels}
+    used.add(INPUT_PGNS[config.speed_reference.split(".")[0]])
     used.add(PGN_EEC1)
     if not config.torque.gear_ratio:
         used.add(PGN_ETC2)

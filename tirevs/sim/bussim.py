@@ -75,7 +75,10 @@ import numpy as np
 from numba import njit
 
 from tirevs import model
-from tirevs.j1939.codec import (
+from tirevs.config import ServiceConfig
+from tirevs.errors import ConfigError
+from tirevs.j1939.codec import Codec
+from tirevs.j1939.ids import (
     PGN_CCVS1,
     PGN_EBC2,
     PGN_EEC1,
@@ -85,11 +88,9 @@ from tirevs.j1939.codec import (
     PGN_TIRE2,
     PGN_TIREVS_EST,
     PGN_VDS,
-    Codec,
+    j1939_id,
     pgn_of,
 )
-from tirevs.config import ServiceConfig
-from tirevs.errors import ConfigError
 from tirevs.model import FASTMATH, ModelParams
 from tirevs.sim.simulator import PressureEvent, Scenario, _air_fraction, _speed_ref
 
@@ -306,12 +307,6 @@ class BackgroundMessage:
         return pgn_of(self.arbitration_id)
 
 
-def _j1939_id(priority: int, pgn: int, sa: int, da: int | None = None) -> int:
-    if da is not None:  # PDU1: the low byte of the PGN is the destination address
-        pgn = pgn & 0x3FF00 | da
-    return priority << 26 | pgn << 8 | sa
-
-
 def _u16(raw: float) -> list[int]:
     r = max(0, min(0xFAFF, round(raw)))
     return [r & 0xFF, r >> 8]
@@ -363,7 +358,7 @@ def _dm1_no_fault(c: _Ctx) -> bytes:
     return bytes([0x00, 0xFF, 0x00, 0x00, 0x00, 0x00, 0xFF, 0xFF])
 
 
-_TSC1_ID: Final = _j1939_id(3, 0, 0x03, da=0x00)
+_TSC1_ID: Final = j1939_id(0, 0x03, 3, 0x00)
 
 
 def _tsc1(c: _Ctx) -> bytes:
@@ -390,18 +385,18 @@ def _prop_a_body(c: _Ctx) -> bytes:
 
 
 BACKGROUND: Final = (
-    BackgroundMessage("EEC2", _j1939_id(3, 61443, 0x00), 0.050, 0.0020, _eec2),
-    BackgroundMessage("ET1", _j1939_id(6, 65262, 0x00), 1.000, 0.2270, _et1),
-    BackgroundMessage("LFE", _j1939_id(6, 65266, 0x00), 0.100, 0.0310, _lfe),
-    BackgroundMessage("AMB", _j1939_id(6, 65269, 0x21), 1.000, 0.5130, _amb),
-    BackgroundMessage("DM1 engine", _j1939_id(6, 65226, 0x00), 1.000, 0.1110, _dm1_no_fault),
-    BackgroundMessage("DM1 brakes", _j1939_id(6, 65226, 0x0B), 1.000, 0.6170, _dm1_no_fault),
+    BackgroundMessage("EEC2", j1939_id(61443, 0x00, 3), 0.050, 0.0020, _eec2),
+    BackgroundMessage("ET1", j1939_id(65262, 0x00, 6), 1.000, 0.2270, _et1),
+    BackgroundMessage("LFE", j1939_id(65266, 0x00, 6), 0.100, 0.0310, _lfe),
+    BackgroundMessage("AMB", j1939_id(65269, 0x21, 6), 1.000, 0.5130, _amb),
+    BackgroundMessage("DM1 engine", j1939_id(65226, 0x00, 6), 1.000, 0.1110, _dm1_no_fault),
+    BackgroundMessage("DM1 brakes", j1939_id(65226, 0x0B, 6), 1.000, 0.6170, _dm1_no_fault),
     BackgroundMessage("TSC1 transmission to engine", _TSC1_ID, 0.010, 0.0005, _tsc1),
-    BackgroundMessage("PropB transmission", _j1939_id(6, 0xFF10, 0x03), 0.100, 0.0725,
+    BackgroundMessage("PropB transmission", j1939_id(0xFF10, 0x03, 6), 0.100, 0.0725,
                       _prop_b_transmission),
-    BackgroundMessage("PropB cluster", _j1939_id(6, 0xFFC8, 0x17), 0.200, 0.1515,
+    BackgroundMessage("PropB cluster", j1939_id(0xFFC8, 0x17, 6), 0.200, 0.1515,
                       _prop_b_cluster),
-    BackgroundMessage("PropA body to engine", _j1939_id(6, 0xEF00, 0x21, da=0x00), 0.500, 0.3330,
+    BackgroundMessage("PropA body to engine", j1939_id(0xEF00, 0x21, 6, 0x00), 0.500, 0.3330,
                       _prop_a_body),
 )
 """The unrelated traffic of ``background=True``: J1939 PGNs from other ECUs at usual rates."""

@@ -21,11 +21,11 @@ from typing import Callable, TextIO
 
 import can
 
-from tirevs.sim.bussim import BusSimulator, TruthRow
 from tirevs.config import ServiceConfig
 from tirevs.daemon.service import Service
-from tirevs.sim.simulator import Scenario
 from tirevs.engine.warning import EXTREME_UNDER, NO_WARNING, NOT_AVAILABLE, UNDER
+from tirevs.sim.bussim import BusSimulator, TruthRow
+from tirevs.sim.simulator import Scenario
 
 LEVEL_NAMES = {NO_WARNING: "ok", UNDER: "UNDER-INFLATED", EXTREME_UNDER: "EXTREME",
                NOT_AVAILABLE: "n/a"}
