@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import os
 import re
 import shutil
 import subprocess
@@ -51,7 +52,10 @@ _LOGGER = re.compile(rb"(?m)^(<wall>)?([A-Z]+) tirevs[A-Za-z0-9_.]*: ")
 
 def _tirevs(args: list[str], cwd: Path, stdout_name: str | None = None) -> None:
     t0 = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", "tirevs", *args], cwd=cwd,
+    # this source tree's package, whatever is installed
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])]))
+    done = subprocess.run([sys.executable, "-m", "tirevs", *args], cwd=cwd, env=env,
                           capture_output=True)
     print(f"  tirevs {' '.join(args[:2])} ... {time.perf_counter() - t0:.1f} s "
           f"(exit {done.returncode})", flush=True)
