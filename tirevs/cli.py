@@ -140,18 +140,6 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_simulate)
 
 
-def _open_bus(cfg):
-    import can
-
-    kw = dict(cfg.bus.kwargs)
-    if cfg.bus.bitrate is not None:
-        kw["bitrate"] = cfg.bus.bitrate
-    try:
-        return can.Bus(interface=cfg.bus.interface, channel=cfg.bus.channel, **kw)
-    except (can.CanError, OSError, ValueError, ImportError) as exc:
-        raise TirevsError(f"cannot open bus {cfg.bus.interface}:{cfg.bus.channel}: {exc}") from None
-
-
 def _cmd_simulate(args: argparse.Namespace) -> int:
     import dataclasses
     import threading
@@ -167,7 +155,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         sc = dataclasses.replace(sc, duration_s=args.duration)
     bus = None
     if args.log is None or args.interface:
-        bus = _open_bus(cfg)
+        from tirevs.daemon.bus import open_bus
+
+        bus = open_bus(cfg.bus)
     stop = threading.Event()
     tty = sys.stderr.isatty()
 

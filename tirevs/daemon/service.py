@@ -100,6 +100,7 @@ from typing import Any, NamedTuple
 import can
 
 from tirevs.config import ServiceConfig, load_service_config
+from tirevs.daemon.bus import open_bus
 from tirevs.daemon.health import StatusWriter
 from tirevs.engine.checkpoint import (
     CheckpointError,
@@ -537,17 +538,7 @@ class Service:
         return _CheckpointWriter(path, fp, settings.checkpoint_max_age_s, resumed, wall)
 
     def _open_bus(self) -> can.BusABC:
-        b = self.config.bus
-        kwargs: dict[str, Any] = dict(b.kwargs)
-        if b.bitrate is not None:
-            kwargs["bitrate"] = b.bitrate
-        try:
-            return can.Bus(interface=b.interface, channel=b.channel,
-                           can_filters=self._engine.can_filters(), **kwargs)
-        except (can.CanError, OSError, ImportError, ValueError, TypeError) as exc:
-            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            raise TirevsError(f"cannot open CAN interface {b.interface!r} channel "
-                              f"{b.channel!r}: {first}") from None
+        return open_bus(self.config.bus, self._engine.can_filters())
 
     def request_stop(self) -> None:
         """Ask the service to stop; returns at once. Only sets the stop event, so it is safe

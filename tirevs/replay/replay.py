@@ -999,18 +999,11 @@ def main_replay(args: argparse.Namespace, *, stdout: TextIO | None = None,
 def _main_play(args: argparse.Namespace, config: ServiceConfig, out: TextIO) -> int:
     import signal
 
-    import can
+    from tirevs.daemon.bus import open_bus
 
     opt = vars(args)
     cfg = config.with_bus(opt.get("interface"), opt.get("channel"))
-    kwargs = dict(cfg.bus.kwargs)
-    if cfg.bus.bitrate is not None:
-        kwargs["bitrate"] = cfg.bus.bitrate
-    try:
-        bus = can.Bus(interface=cfg.bus.interface, channel=cfg.bus.channel, **kwargs)
-    except (can.CanError, OSError, ValueError, ImportError) as exc:
-        raise TirevsError(f"cannot open {cfg.bus.interface} channel {cfg.bus.channel}: "
-                          f"{exc}") from None
+    bus = open_bus(cfg.bus)
     stop = threading.Event()
 
     def handler(signum: int, frame: object) -> None:
