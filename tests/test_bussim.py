@@ -33,16 +33,15 @@ from tirevs.j1939.ids import (
     PGN_VDS,
     pgn_of,
 )
+from tirevs.logs.candump import DEFAULT_EPOCH_S, write_candump_log
 from tirevs.sim.bussim import (
     BACKGROUND,
-    DEFAULT_EPOCH_S,
     TRUTH_COLUMNS,
     BusSimulator,
     bus_scenario,
     max_stable_step_s,
     run_simulation,
     send_to_bus,
-    write_candump_log,
 )
 from tirevs.sim.simulator import Measurement, PressureEvent, SpeedProfile, simulate
 

@@ -47,7 +47,7 @@ DRIVE_S = 20.0
 LOG_IFACE = "can0"
 #: the daemon's source address (the config's output.source_address)
 DAEMON_SA = 0x33
-#: time of the simulator's t = 0 in its candump logs (tirevs.sim.bussim.DEFAULT_EPOCH_S)
+#: time of the simulator's t = 0 in its candump logs (tirevs.logs.candump.DEFAULT_EPOCH_S)
 EPOCH_S = 1_700_000_000.0
 #: 11-bit identifier of the recorder's sync frames: outside every J1939 (29-bit) filter
 SYNC_ID = 0x7E5

@@ -33,7 +33,8 @@ from numba import njit
 
 from tirevs.errors import LogFormatError
 from tirevs.logs import reader as canlog
-from tirevs.logs.reader import CAN_EFF_MASK, CAN_SFF_MASK, Frame
+from tirevs.logs.candump import CAN_EFF_MASK, CAN_SFF_MASK
+from tirevs.logs.reader import Frame
 
 if TYPE_CHECKING:
     from tirevs.logs.reader import LogReader

@@ -66,17 +66,16 @@ from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any, Final, TypeAlias
 
 from tirevs.errors import LogFormatError
+from tirevs.logs.candump import CAN_EFF_MASK, CAN_ERR_FLAG, CAN_SFF_MASK
 
 if TYPE_CHECKING:
     from tirevs.logs.fastcandump import FrameBatch
 
 __all__ = [
-    "CAN_ERR_FLAG",
     "FORMATS",
     "Frame",
     "LogReader",
     "detect_format",
-    "format_candump_line",
     "open_log",
     "read_frames",
 ]
@@ -84,9 +83,6 @@ __all__ = [
 Frame: TypeAlias = tuple[float, int, bytes, bool, bool, bool, bool]
 """``(t_s, arbitration_id, data, is_extended, is_remote, is_error, is_fd)``."""
 
-CAN_ERR_FLAG: Final = 0x20000000
-CAN_EFF_MASK: Final = 0x1FFFFFFF
-CAN_SFF_MASK: Final = 0x7FF
 
 #: format name -> what it is (the ``--format`` choices)
 FORMATS: Final = {
@@ -233,28 +229,6 @@ def detect_format(path: str | os.PathLike, fmt: str | None = None) -> tuple[str,
 # ---------------------------------------------------------------------------------------------
 # Writing candump -L
 # ---------------------------------------------------------------------------------------------
-
-def format_candump_line(t_s: float, arbitration_id: int, data: bytes, is_extended: bool = True,
-                        is_remote: bool = False, is_error: bool = False, is_fd: bool = False,
-                        channel: str = "can0", fd_flags: int = 0) -> str:
-    """One ``candump -L`` line (with newline), as ``canplayer`` reads it.
-
-    Error frames get ``CAN_ERR_FLAG`` in the identifier; CAN FD frames ``##<flags>``.
-    """
-    if is_error:
-        ident = f"{(arbitration_id & CAN_EFF_MASK) | CAN_ERR_FLAG:08X}"
-    elif is_extended:
-        ident = f"{arbitration_id:08X}"
-    else:
-        ident = f"{arbitration_id:03X}"
-    if is_remote:
-        body = f"R{len(data)}" if data else "R"
-    elif is_fd:
-        body = f"#{fd_flags & 0xF:X}{data.hex().upper()}"
-    else:
-        body = data.hex().upper()
-    return f"({t_s:.6f}) {channel} {ident}#{body}\n"
-
 
 # ---------------------------------------------------------------------------------------------
 # Reader

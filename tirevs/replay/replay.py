@@ -87,7 +87,8 @@ from tirevs.j1939.ids import (
     PGN_ETC2,
     PGN_ID_MASK,
 )
-from tirevs.logs.reader import FORMATS, LogReader, format_candump_line, open_log
+from tirevs.logs.candump import format_candump_line
+from tirevs.logs.reader import FORMATS, LogReader, open_log
 
 __all__ = [
     "CSV_COLUMNS",

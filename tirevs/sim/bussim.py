@@ -91,17 +91,16 @@ from tirevs.j1939.ids import (
     j1939_id,
     pgn_of,
 )
+from tirevs.logs.candump import DEFAULT_EPOCH_S, CandumpWriter, TextSink
 from tirevs.model import FASTMATH, ModelParams
 from tirevs.sim.simulator import PressureEvent, Scenario, _air_fraction, _speed_ref
 
 __all__ = [
     "BACKGROUND",
     "BackgroundMessage",
-    "DEFAULT_EPOCH_S",
     "DEFAULT_STEP_S",
     "TRUTH_COLUMNS",
     "BusSimulator",
-    "CandumpWriter",
     "Frame",
     "SendStats",
     "SimulationSummary",
@@ -111,7 +110,6 @@ __all__ = [
     "max_stable_step_s",
     "run_simulation",
     "send_to_bus",
-    "write_candump_log",
     "write_truth_csv",
 ]
 
@@ -122,9 +120,6 @@ Frame: TypeAlias = tuple[float, int, bytes]
 
 DEFAULT_STEP_S: Final = 1e-3
 """Integration step [s] for drives on the bus: stable above about 2 m/s (see the module doc)."""
-
-DEFAULT_EPOCH_S: Final = 1_700_000_000.0
-"""Wall-clock time [s since 1970] of ``t = 0`` in candump logs."""
 
 TRUTH_PERIOD_S: Final = 0.1
 CHUNK_S: Final = 0.1  # integration chunk: bounded memory, a few numba calls per second
@@ -970,68 +965,7 @@ class BusSimulator:
 # --------------------------------------------------------------------------------------------
 
 
-class _TextSink:
-    """A text file given as a path (opened and closed here) or as an open file (left open)."""
-
-    def __init__(self, path_or_file: str | os.PathLike[str] | IO[str]) -> None:
-        if isinstance(path_or_file, (str, os.PathLike)):
-            self.file: IO[str] = open(path_or_file, "w", encoding="ascii", newline="\n")
-            self._owned = True
-            self.path: str | None = os.fspath(path_or_file)
-        else:
-            self.file = path_or_file
-            self._owned = False
-            self.path = getattr(path_or_file, "name", None)
-
-    def close(self) -> None:
-        if self._owned:
-            self.file.close()
-        else:
-            self.file.flush()
-
-
-class CandumpWriter(_TextSink):
-    """Writes frames as ``candump -L`` lines, ``(1700000000.123456) can0 18FEBF0B#00112233...``.
-
-    The time stamp is ``epoch_s + t_s`` with exactly six decimals, computed in integer
-    microseconds so that it does not drift with the size of the epoch. python-can's
-    ``CanutilsLogReader`` (``can.LogReader`` on ``.log``) reads these lines back.
-    """
-
-    def __init__(self, path_or_file: str | os.PathLike[str] | IO[str], channel: str = "can0",
-                 *, epoch_s: float = DEFAULT_EPOCH_S) -> None:
-        if not channel or any(c.isspace() for c in channel):
-            raise ValueError(f"channel {channel!r} must be a non-empty word")
-        super().__init__(path_or_file)
-        self.channel = channel
-        self._epoch_us = round(epoch_s * 1e6)
-        self.count = 0
-
-    def write(self, t_s: float, arbitration_id: int, data: bytes) -> None:
-        us = self._epoch_us + round(t_s * 1e6)
-        sec, frac = divmod(us, 1_000_000)
-        self.file.write(
-            f"({sec}.{frac:06d}) {self.channel} {arbitration_id:08X}#{data.hex().upper()}\n"
-        )
-        self.count += 1
-
-    def __enter__(self) -> CandumpWriter:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-
-def write_candump_log(frames: Iterable[Frame], path_or_file: str | os.PathLike[str] | IO[str],
-                      channel: str = "can0", *, epoch_s: float = DEFAULT_EPOCH_S) -> int:
-    """Write frames as a ``candump -L`` log (see :class:`CandumpWriter`); returns the count."""
-    with CandumpWriter(path_or_file, channel, epoch_s=epoch_s) as out:
-        for t_s, arbitration_id, data in frames:
-            out.write(t_s, arbitration_id, data)
-        return out.count
-
-
-class TruthCsvWriter(_TextSink):
+class TruthCsvWriter(TextSink):
     """Writes :class:`TruthRow` records as CSV with the header :data:`TRUTH_COLUMNS`."""
 
     def __init__(self, path_or_file: str | os.PathLike[str] | IO[str]) -> None:
