@@ -5,6 +5,7 @@ Every function is pure: it takes the state, the input and a packed parameter vec
 callable from plain Python. State ``x = [v, omega, T, P]`` [m/s, rad/s, degC, bar] (eq. (14)),
 input ``u`` the wheel torque Gamma [N m].
 """
+# ruff: noqa: F405
 
 from __future__ import annotations
 
@@ -13,37 +14,24 @@ import math
 import numpy as np
 from numba import njit
 
-from tirevs.model.params import (
-    FASTMATH,
-    I_ALPHA,
-    I_AR,
-    I_ARMEFF,
-    I_BR,
-    I_BT,
-    I_CF,
-    I_CRRS,
-    I_CV,
-    I_DRAG,
-    I_FZ,
-    I_J,
-    I_LAM0,
-    I_M,
-    I_MU0,
-    I_PNOM,
-    I_RL,
-    I_SIGMA,
-    I_SLIPEFF,
-    I_SPEEDK,
-    I_TA,
-    I_TAU0,
-    I_TAUINF,
-    I_TAUSIGN,
-    I_TB1,
-    I_TB2,
-    I_TREF,
-    I_VFLOOR,
-    ModelParams,
-)
+# the packed parameter layout (the I_* indices): used by every equation below
+from tirevs.model.params import *  # noqa: F403
+from tirevs.model.params import FASTMATH, ModelParams
+
+__all__ = [
+    "effective_radius",
+    "slip",
+    "adhesion",
+    "crr",
+    "ideal_gas_pressure",
+    "drag",
+    "time_constant",
+    "stationary_temperature",
+    "forces",
+    "derivatives",
+    "f",
+    "steady_state",
+]
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")

@@ -12,6 +12,45 @@ from typing import Any
 
 import numpy as np
 
+__all__ = [
+    "BAR_TO_PA",
+    "FASTMATH",
+    "KMH_PER_MPS",
+    "N_PARAMS",
+    "N_STATES",
+    "STATE_NAMES",
+    "STATE_UNITS",
+    "ModelParams",
+    # the layout of the packed vector
+    "I_J",
+    "I_RL",
+    "I_M",
+    "I_MU0",
+    "I_LAM0",
+    "I_DRAG",
+    "I_CF",
+    "I_FZ",
+    "I_AR",
+    "I_BR",
+    "I_TAU0",
+    "I_TAUINF",
+    "I_SIGMA",
+    "I_CRRS",
+    "I_BT",
+    "I_CV",
+    "I_TA",
+    "I_TB1",
+    "I_TB2",
+    "I_SPEEDK",
+    "I_ALPHA",
+    "I_PNOM",
+    "I_TREF",
+    "I_TAUSIGN",
+    "I_SLIPEFF",
+    "I_ARMEFF",
+    "I_VFLOOR",
+]
+
 #: LLVM fast-math flags for the compiled code: everything but "no NaNs" and "no infinities",
 #: since a missing measurement is NaN and must stay testable with ``math.isnan``.
 FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
