@@ -1,32 +1,9 @@
 """Local observability of the model (14) along a trajectory: the rank test of eqs. (15)-(17).
 
-System (15) is the model (14) with the pressure held (``eta = 0``)::
-
-    x = [v, omega, T, P]        x_dot = f(x, u)        y = h(x) = [v, omega]
-
-with ``n = 4`` states and ``p = 2`` outputs. Eq. (16) stacks the outputs and their Lie
-derivatives, ``Q = [h; L_f h; L_f^2 h; L_f^3 h]`` (8 x 1), and eq. (17) asks for
-``rank dQ/dx = n`` at the point ``(x0, u*)``. The input is held at ``u*`` while
-differentiating (the Lie derivatives are those of the vector field ``f(., u*)``), which is how
-the test is stated in the paper.
-
-The model is restated here in sympy for the *regular region* of :mod:`tirevs.model`: ``v > 0``
-(so ``|v| = v`` in (7), (10), (11) and the rolling resistance keeps its sign), the slip
-denominator ``R omega`` above ``slip_speed_floor_mps`` (so eq. (1) holds exactly) and
-``P / P_nom`` above the floor of :func:`tirevs.model.crr`. The options of
-:class:`~tirevs.model.ModelParams` are honoured (empirical speed unit, effective or loaded
-radius in the slip and as the torque arm, the sign in (10)); the numbers of a ``ModelParams``
-are substituted before differentiating, so the expressions only hold the states, the torque
-``u`` and the ambient temperature. ``Q`` and ``dQ/dx`` are differentiated with
-:func:`sympy.diff` (no simplification) and lambdified once per parameter set (numpy, with
-common-subexpression elimination); :func:`build_observability_model` caches the result.
-
-Structure worth knowing when reading the numbers: the temperature enters the measured part of
-the model only through ``b_T (T - 25)`` in the rolling resistance (5), i.e. only ``v_dot``,
-with ``d v_dot / dT = -F_z (P/P_nom)^alpha b_T / M`` (about 1.3e-4 m/s^2 per degC for the
-paper's truck), while the pressure moves the radius (12) and thereby the slip (1), whose
-traction stiffness is ``2 mu_0 F_z / lambda_0`` (about 3.7e5 N per unit slip). With
-``b_T = 0`` the temperature drops out of every row of ``dQ/dx`` and the rank is 3.
+System (15) is the model (14) with the pressure held, ``y = [v, omega]``; eq. (16) stacks the
+outputs and their Lie derivatives, and eq. (17) asks for ``rank dQ/dx = 4``. The model is
+restated in sympy for its regular region; docs/architecture.md ("paper/") says how, and what
+the numbers mean.
 """
 
 from __future__ import annotations
