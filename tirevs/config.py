@@ -39,6 +39,19 @@ def read_yaml(path: str | Path) -> Any:
         raise ConfigError(f"{path}:{where} invalid YAML: {getattr(exc, 'problem', exc)}") from None
 
 
+def read_yaml_mapping(path: str | Path, overrides: Mapping[str, Any] | None = None, *,
+                      expected: str = "a mapping") -> dict[str, Any]:
+    """Read a YAML file that must hold a mapping (an empty file is an empty one), with
+    ``overrides`` merged over it; anything else is a :class:`ConfigError` saying what was
+    ``expected``."""
+    data = read_yaml(path)
+    if data is None:
+        data = {}
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{path}: expected {expected}")
+    return {**data, **(overrides or {})}
+
+
 def _fail(source: str, key: str, message: str) -> ConfigError:
     return ConfigError(f"{source}: {key}: {message}" if key else f"{source}: {message}")
 
@@ -136,12 +149,7 @@ def load_model_params(path: str | Path | None = None, overrides: Mapping[str, An
                       ) -> ModelParams:
     """Model parameters from a YAML file (default: ``configs/paper-truck.yaml``)."""
     path = Path(path) if path is not None else CONFIG_DIR / "paper-truck.yaml"
-    data = read_yaml(path) or {}
-    if not isinstance(data, Mapping):
-        raise ConfigError(f"{path}: expected a mapping of parameters")
-    merged = dict(data)
-    if overrides:
-        merged.update(overrides)
+    merged = read_yaml_mapping(path, overrides, expected="a mapping of parameters")
     return load_dataclass(ModelParams, merged, str(path))
 
 
@@ -444,11 +452,7 @@ class ServiceConfig:
 def load_service_config(path: str | Path) -> ServiceConfig:
     """Read and validate a service configuration; errors name the file and dotted key."""
     path = Path(path)
-    data = read_yaml(path)
-    if data is None:
-        data = {}
-    if not isinstance(data, Mapping):
-        raise ConfigError(f"{path}: expected a mapping")
+    data = read_yaml_mapping(path)
     if "source" in data:
         raise ConfigError(f"{path}: source: unknown key")
     cfg = load_dataclass(ServiceConfig, {**data, "source": str(path)}, str(path))
