@@ -23,6 +23,7 @@ from tirevs.j1939.codec import (
     Eec1Frame,
     Etc2Frame,
     HrwFrame,
+    OutputFrame,
     Rejected,
     RejectReason,
     VdsFrame,
@@ -609,6 +610,93 @@ def test_estimate_counter_wraps_at_15(codec: Codec) -> None:
         for n in (0, 14, 15, 16, 31)
     ]
     assert counters == [0, 14, 0, 1, 1]
+
+
+# output signal -> (the name decode_output gives its value, SI per DBC unit; None: a code)
+OUTPUT_KEYS = {
+    "TIRE1": {
+        "TireLocation": ("location", None),
+        "TirePressure": ("pressure_pa", 1000.0),
+        "TireTemperature": ("temperature_degc", 1.0),
+        "TireSensorEnableStatus": ("sensor_enable", None),
+        "TireStatus": ("tire_status", None),
+        "TireSensorElectricalFault": ("electrical_fault", None),
+        "ExtendedTirePressureSupport": ("extended_pressure_support", None),
+        "TireAirLeakageRate": ("leak_rate_pa_s", 1.0),
+        "TirePressureThresholdDetection": ("threshold", None),
+    },
+    "TIRE2": {
+        "TireLocation": ("location", None),
+        "TirePressureExtendedRange": ("pressure_pa", 1000.0),
+        "RequiredTirePressure": ("required_pressure_pa", 1000.0),
+    },
+    "TIREVS_EST": {
+        "TireLocation": ("location", None),
+        "TirePressure": ("pressure_pa", 1000.0),
+        "TireTemperature": ("temperature_degc", 1.0),
+        "EffectiveRadius": ("radius_m", 1.0),
+        "RollingResistanceCoeff": ("crr", 1.0),
+        "EstimatorStatus": ("status", None),
+        "EstimateQuality": ("quality", None),
+        "AliveCounter": ("counter", None),
+    },
+}
+
+
+@pytest.mark.parametrize("name", sorted(OUTPUT_KEYS))
+def test_decode_output_matches_cantools_on_random_payloads(
+    codec: Codec, out_db: cantools.database.can.Database, name: str
+) -> None:
+    message = out_db.get_message_by_name(name)
+    rng = np.random.default_rng(sorted(OUTPUT_KEYS).index(name))
+    for payload in rng.integers(0, 256, size=(300, 8), dtype=np.uint8):
+        data = payload.tobytes()
+        arbitration_id = message.frame_id & PGN_ID_MASK | int(rng.integers(0, 8)) << 26 | 0x42
+        physical = message.decode(data, decode_choices=False)
+        raw = message.decode(data, decode_choices=False, scaling=False)
+        frame = codec.decode_output(arbitration_id, data, 0.5)
+        assert isinstance(frame, OutputFrame)
+        assert (frame.name, frame.source_address, frame.t_s) == (name, 0x42, 0.5)
+        assert frame.pgn == message.frame_id >> 8 & 0x3FFFF
+        assert set(frame.values) == {key for key, _ in OUTPUT_KEYS[name].values()}
+        for signal in message.signals:
+            key, factor = OUTPUT_KEYS[name][signal.name]
+            value = frame.values[key]
+            if factor is None:
+                assert value == raw[signal.name], signal.name
+            elif _j1939_valid(raw[signal.name], signal.length):
+                expected = physical[signal.name] * factor
+                assert value == pytest.approx(expected, rel=1e-12, abs=1e-12), signal.name
+            else:
+                assert math.isnan(value), signal.name
+
+
+def test_decode_output_inverts_the_encoders(codec: Codec) -> None:
+    arb, data = codec.encode_estimate(0x13, 812.34e3, 31.3, 0.51234, 0.00613, 1, 4, 22)
+    frame = codec.decode_output(arb, data, 2.0)
+    assert isinstance(frame, OutputFrame) and frame.name == "TIREVS_EST"
+    v = frame.values
+    assert (v["location"], v["status"], v["quality"], v["counter"]) == (0x13, 1, 4, 7)
+    assert v["pressure_pa"] == pytest.approx(812.34e3, abs=25.0)  # half a 0.05 kPa step
+    assert v["temperature_degc"] == pytest.approx(31.3, abs=0.0625)
+    assert v["radius_m"] == pytest.approx(0.51234, abs=0.5e-4)
+    assert v["crr"] == pytest.approx(0.00613, abs=2.5e-5)
+    arb, data = codec.encode_tire1(0x13, 600e3, NAN, tire_status=0, threshold=3)
+    frame = codec.decode_output(arb, data, 2.0)
+    assert isinstance(frame, OutputFrame) and frame.name == "TIRE1"
+    assert frame.values["pressure_pa"] == 600e3 and frame.values["threshold"] == 3
+    assert math.isnan(frame.values["temperature_degc"])
+    arb, data = codec.encode_tire2(0x13, 600e3)
+    frame = codec.decode_output(arb, data, 2.0)
+    assert isinstance(frame, OutputFrame) and frame.values["pressure_pa"] == 600e3
+    assert math.isnan(frame.values["required_pressure_pa"])
+
+
+def test_decode_output_ignores_other_frames_and_rejects_short_ones(codec: Codec) -> None:
+    assert codec.decode_output(ID_HRW, bytes(8), 1.0) is None
+    arb, data = codec.encode_tire2(0x13, 600e3)
+    short = codec.decode_output(arb, data[:7], 1.0)
+    assert isinstance(short, Rejected) and short.reason is RejectReason.SHORT_DLC
 
 
 def test_tire_location_code() -> None:
