@@ -3,9 +3,10 @@
 The bus simulator drives the paper's scenario (with its 20 % pressure drop) and sends its
 traffic on a python-can ``virtual`` channel; the daemon (:class:`tirevs.daemon.service.Service`)
 reads that channel, estimates every monitored tire and publishes its frames there. A third
-bus on the same channel receives the published frames and decodes them with cantools from
-the output DBC alone, which is what a truck's other ECUs would see. The live table puts
-each wheel's published estimate beside the simulator's ground truth, with the warning state.
+bus on the same channel receives the published frames and decodes them with the codec
+(:meth:`tirevs.j1939.codec.Codec.decode_output`), as a truck's other ECUs would read them. The
+live table puts each wheel's published estimate beside the simulator's ground truth, with
+the warning state.
 """
 
 from __future__ import annotations
@@ -15,15 +16,24 @@ import math
 import os
 import threading
 import time
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Callable, TextIO
+from typing import TextIO
 
 import can
 
 from tirevs.config import ServiceConfig
 from tirevs.daemon.service import Service
 from tirevs.engine.warning import EXTREME_UNDER, NO_WARNING, NOT_AVAILABLE, UNDER
+from tirevs.j1939.codec import Codec, OutputFrame
+from tirevs.j1939.ids import (
+    GLOBAL_ADDRESS,
+    PGN_ADDRESS_CLAIMED,
+    PGN_TIRE1,
+    PGN_TIRE2,
+    PGN_TIREVS_EST,
+    pgn_of,
+)
 from tirevs.sim.bussim import BusSimulator, TruthRow
 from tirevs.sim.simulator import Scenario
 
@@ -42,36 +52,41 @@ class DemoResult:
     frames_received: int
 
 
+#: what the daemon publishes, as :func:`pgn_of` reads it: the messages of the output DBC
+#: (the address claim is a PDU1 group, sent to the global address)
+_PUBLISHED_PGNS = frozenset({PGN_TIRE1, PGN_TIRE2, PGN_TIREVS_EST,
+                             PGN_ADDRESS_CLAIMED | GLOBAL_ADDRESS})
+
+
 class _Published:
-    """Decodes what the daemon publishes (TIREVS_EST, TIRE1), from the DBC alone."""
+    """Decodes what the daemon publishes (TIREVS_EST, TIRE1) with the codec.
 
-    def __init__(self, dbc_paths: list[Path]) -> None:
-        import cantools
+    The estimates are kept by location as the values of
+    :meth:`~tirevs.j1939.codec.Codec.decode_output` (SI units).
+    """
 
-        self.db = cantools.database.Database(frame_id_mask=0x03FFFF00)
-        for p in dbc_paths:
-            self.db.add_dbc_file(str(p))
-        self.est: dict[int, dict] = {}
-        self.valid: dict[int, tuple[float, dict]] = {}
+    def __init__(self, codec: Codec) -> None:
+        self.codec = codec
+        self.est: dict[int, Mapping[str, float]] = {}
+        self.valid: dict[int, tuple[float, Mapping[str, float]]] = {}
         self.threshold: dict[int, int] = {}
         self.frames = 0
 
     def on_message(self, msg: can.Message) -> None:
-        try:
-            m = self.db.get_message_by_frame_id(msg.arbitration_id)
-        except KeyError:
+        if pgn_of(msg.arbitration_id) not in _PUBLISHED_PGNS:
             return
         self.frames += 1
-        if m.name not in ("TIREVS_EST", "TIRE1"):
+        out = self.codec.decode_output(msg.arbitration_id, bytes(msg.data), msg.timestamp)
+        if not isinstance(out, OutputFrame) or out.pgn == PGN_TIRE2:
             return  # TIRE2, the address claim
-        values = m.decode(bytes(msg.data), decode_choices=False)
-        loc = int(values["TireLocation"])
-        if m.name == "TIREVS_EST":
+        values = out.values
+        loc = int(values["location"])
+        if out.pgn == PGN_TIREVS_EST:
             self.est[loc] = values
-            if int(values["EstimatorStatus"]) == 0:
+            if int(values["status"]) == 0:
                 self.valid[loc] = (msg.timestamp, values)
-        elif m.name == "TIRE1":
-            self.threshold[loc] = int(values["TirePressureThresholdDetection"])
+        else:
+            self.threshold[loc] = int(values["threshold"])
 
 
 def _fmt(x: float, spec: str) -> str:
@@ -97,7 +112,7 @@ def run_demo(config: ServiceConfig, scenario: Scenario, *, speed: float = 10.0,
     sim = BusSimulator(cfg, scenario)
     wheels = {w.location: w.name for w in cfg.wheels}
     truth: dict[int, TruthRow] = {}
-    published = _Published([cfg.resolve(p) for p in cfg.dbc.outputs])
+    published = _Published(sim.codec)
     service = Service(cfg)
     sender = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
     watcher = can.Bus(interface="virtual", channel=channel)
@@ -119,12 +134,12 @@ def run_demo(config: ServiceConfig, scenario: Scenario, *, speed: float = 10.0,
             e = published.est.get(loc, {})
             tr = truth.get(loc)
             lvl = published.threshold.get(loc, NOT_AVAILABLE)
-            status = int(e.get("EstimatorStatus", 3)) if e else 3
+            status = int(e.get("status", 3)) if e else 3
             ok = status == 0
-            p = e.get("TirePressure", math.nan) if ok else math.nan
-            t = e.get("TireTemperature", math.nan) if ok else math.nan
-            r = e.get("EffectiveRadius", math.nan) if ok else math.nan
-            c = e.get("RollingResistanceCoeff", math.nan) if ok else math.nan
+            p = e.get("pressure_pa", math.nan) / 1000.0 if ok else math.nan  # [kPa]
+            t = e.get("temperature_degc", math.nan) if ok else math.nan
+            r = e.get("radius_m", math.nan) if ok else math.nan
+            c = e.get("crr", math.nan) if ok else math.nan
             rows.append(
                 f"{'':13}{name:<11} {_fmt(p, '8.1f')}/{_fmt(tr.pressure_kpa if tr else math.nan, '<8.1f')} "
                 f"{_fmt(t, '7.2f')}/{_fmt(tr.temperature_degc if tr else math.nan, '<8.2f')} "
@@ -182,7 +197,8 @@ def run_demo(config: ServiceConfig, scenario: Scenario, *, speed: float = 10.0,
         e, tr = published.valid.get(loc, (None, None))[1], truth.get(loc)
         if e and tr:
             final[name] = {
-                "pressure_pct": 100 * (e["TirePressure"] - tr.pressure_kpa) / tr.pressure_kpa,
-                "radius_pct": 100 * (e["EffectiveRadius"] - tr.radius_m) / tr.radius_m,
-                "temperature_degc": e["TireTemperature"] - tr.temperature_degc}
+                "pressure_pct": 100 * (e["pressure_pa"] / 1000.0 - tr.pressure_kpa)
+                / tr.pressure_kpa,
+                "radius_pct": 100 * (e["radius_m"] - tr.radius_m) / tr.radius_m,
+                "temperature_degc": e["temperature_degc"] - tr.temperature_degc}
     return DemoResult(sim_t, clock() - t_wall0, transitions, final, published.frames)
