@@ -35,7 +35,8 @@ import cantools
 import pytest
 
 from tirevs.config import load_service_config
-from tirevs.daemon.service import Service, run_service
+from tirevs.daemon.run import run_service
+from tirevs.daemon.service import Service
 from tirevs.engine.engine import Engine, WheelReport
 from tirevs.errors import TirevsError
 
@@ -548,7 +549,8 @@ def test_socketcan_filters_in_the_kernel(services):
 SIGNAL_SCRIPT = """
 import logging, sys
 from tirevs.config import load_service_config
-from tirevs.daemon.service import Service, install_signal_handlers
+from tirevs.daemon.run import install_signal_handlers
+from tirevs.daemon.service import Service
 logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
 svc = Service(load_service_config(sys.argv[1]).with_bus(channel=sys.argv[2]))
 install_signal_handlers(svc)

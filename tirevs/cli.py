@@ -206,7 +206,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from tirevs.daemon.service import run_service
+    from tirevs.daemon.run import run_service
 
     if args.verbose == 0:
         logging.getLogger("tirevs").setLevel(logging.INFO)

@@ -21,7 +21,8 @@ from can import Message
 from can.interfaces.virtual import VirtualBus
 
 from tirevs.config import load_service_config
-from tirevs.daemon.service import Service, install_signal_handlers
+from tirevs.daemon.run import install_signal_handlers
+from tirevs.daemon.service import Service
 from tirevs.sim.bussim import BusSimulator
 from tirevs.sim.simulator import load_scenario
 

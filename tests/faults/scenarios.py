@@ -24,7 +24,7 @@ from pathlib import Path
 
 import can
 
-from tirevs.daemon.service import run_service
+from tirevs.daemon.run import run_service
 from tirevs.engine.checkpoint import (
     CheckpointError,
     WheelCheckpoint,
@@ -654,7 +654,7 @@ def reload(folder: Path) -> ReloadResult:
     raises the warning threshold, and also changes the bus channel and a wheel's brake
     radius (not reloadable); at 16 s with a file that is not valid YAML."""
     from tirevs.config import load_service_config
-    from tirevs.daemon.service import install_signal_handlers
+    from tirevs.daemon.run import install_signal_handlers
 
     channel = new_channel()
     path = _config_file(folder / "tirevs.yaml", channel)
