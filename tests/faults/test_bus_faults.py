@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from tirevs.daemon.service import BUS_REOPEN_AFTER_ERRORS
+from tirevs.daemon.tuning import BUS_REOPEN_AFTER_ERRORS
 
 from .conftest import assert_sound
 from .scenarios import bus_faults, notifier_exception

@@ -1,40 +1,10 @@
 """The daemon's status file and the health verdict that ``tirevs health`` prints.
 
-The daemon (:class:`tirevs.daemon.service.Service`, when ``service.status_file`` is set) writes a
-small JSON document every ``service.status_period_s`` from its own thread
-(:class:`StatusWriter`): the :meth:`~tirevs.daemon.service.Service.health` dict, the process id, and
-when it was written. ``tirevs health`` reads it (:func:`check_status_file`) from another
-process, a Docker ``HEALTHCHECK`` or a monitoring script, and says healthy (exit 0) or
-unhealthy (exit 1) with one line of reason.
-
-Atomic, not durable
--------------------
-Each write goes to a temporary file in the same folder, which is then renamed over the
-previous one (:func:`write_status`). ``rename(2)`` within one file system replaces the name
-atomically, so a reader opens either the old document or the new one, never a torn one.
-There is no ``fsync``: it buys durability across a power cut, and a status file has nothing
-to keep across one (it describes a live process, and the reader checks that the process and
-the boot are still the same); fsync'ing every second would wear the gateway's flash and can
-block for long on a busy SD card. The file belongs on a tmpfs (``/run``).
-
-Age
----
-The age of the document is measured on ``CLOCK_MONOTONIC`` (Python's ``time.monotonic`` on
-Linux), which is shared by every process of one boot, containers included, and does not jump
-when NTP or a GNSS receiver sets the wall clock, as gateways without a real-time clock do
-after boot. The boot id (``/proc/sys/kernel/random/boot_id``) tells a document of an
-earlier boot. The wall-clock time is written too, for people.
-
-Verdict
--------
-Healthy when, in this order: the file exists and is a status document of this boot; the
-daemon has not stopped; its pid is alive; the document is at most ``max_age_s`` old; it has
-received input frames; at least one wheel has a valid estimate (stale or missing inputs make
-every wheel "not available"); and a frame was sent on the bus within ``max_age_s`` (the
-daemon goes on sending "not available" estimates while inputs are stale, so sending alone
-says little about the inputs; not sending means a failing bus, a lost J1939 address or a
-stuck thread). The pid check needs the reader in the writer's pid namespace, as a Docker
-``HEALTHCHECK`` is.
+The daemon (:class:`StatusWriter`, with ``service.status_file``) rewrites a small JSON
+document atomically every ``service.status_period_s``; ``tirevs health`` reads it
+(:func:`check_status_file`) from another process and says healthy (exit 0) or unhealthy
+(exit 1) with one line of reason. Why atomic but not durable, how its age is measured and
+the verdict's rules: ``docs/architecture-daemon.md``.
 """
 
 from __future__ import annotations

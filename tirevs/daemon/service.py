@@ -24,37 +24,13 @@ from tirevs.daemon.checkpointer import resume_from_checkpoint
 from tirevs.daemon.health import StatusWriter
 from tirevs.daemon.observer import STOP, Observer, ReportCallback
 from tirevs.daemon.publisher import Publisher
-from tirevs.daemon.receive import Receiver, RxFrame
-from tirevs.daemon.reload import RELOADABLE
+from tirevs.daemon.receive import Receiver
 from tirevs.daemon.status import health_line, log_wheel_warning, wheel_health
-from tirevs.daemon.tuning import (
-    BUS_REOPEN_AFTER_ERRORS,
-    DAEMON_LOGGER,
-    JOIN_TIMEOUT_S,
-    NOTIFIER_TIMEOUT_S,
-    REOPEN_BACKOFF_S,
-    SEND_BACKOFF_S,
-    SEND_MAX_AGE_S,
-    SEND_QUEUE_SIZE,
-    SEND_RETRIES,
-    SEND_TIMEOUT_S,
-)
+from tirevs.daemon.tuning import DAEMON_LOGGER, JOIN_TIMEOUT_S
 from tirevs.engine.engine import Engine, WheelReport
 from tirevs.errors import TirevsError
 
-__all__ = [
-    "BUS_REOPEN_AFTER_ERRORS",
-    "NOTIFIER_TIMEOUT_S",
-    "RELOADABLE",
-    "REOPEN_BACKOFF_S",
-    "SEND_BACKOFF_S",
-    "SEND_MAX_AGE_S",
-    "SEND_QUEUE_SIZE",
-    "SEND_RETRIES",
-    "SEND_TIMEOUT_S",
-    "RxFrame",
-    "Service",
-]
+__all__ = ["Service"]
 
 log = logging.getLogger(DAEMON_LOGGER)
 

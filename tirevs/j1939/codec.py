@@ -14,6 +14,7 @@ import types
 from collections.abc import Iterable, Mapping
 from typing import Final
 
+from tirevs.j1939 import records
 from tirevs.j1939.dbc import (
     EST_NEED,
     INPUT_NEEDS,
@@ -30,7 +31,7 @@ from tirevs.j1939.dbc import (
 from tirevs.j1939.decoding import Decoder, InputLayout
 from tirevs.j1939.encoding import Encoder, InputEncoder
 from tirevs.j1939.ids import PGN_ID_MASK
-from tirevs.j1939.records import (
+from tirevs.j1939.records import (  # noqa: F401 - re-exported: __all__
     Ccvs1Frame,
     DecodeResult,
     Ebc2Frame,
@@ -44,20 +45,7 @@ from tirevs.j1939.records import (
     VdsFrame,
 )
 
-__all__ = [
-    "Ccvs1Frame",
-    "Codec",
-    "DecodeResult",
-    "Ebc2Frame",
-    "Eec1Frame",
-    "Etc2Frame",
-    "HrwFrame",
-    "InputFrame",
-    "OutputFrame",
-    "RejectReason",
-    "Rejected",
-    "VdsFrame",
-]
+__all__ = ["Codec", *records.__all__]  # the records are re-exported
 
 # The estimate's alive counter counts 0..14; 15 (all ones) is "not available".
 _COUNTER_MODULUS: Final = 15
@@ -73,24 +61,12 @@ class Codec(Decoder):
     from :class:`~tirevs.j1939.decoding.Decoder`.
     """
 
-    __slots__ = (
-        "_estimate",
-        "_input_encoders",
-        "_outputs",
-        "_tire1",
-        "_tire2",
-        "input_cycle_time_s",
-    )
+    __slots__ = ("_estimate", "_input_encoders", "_outputs", "_tire1", "_tire2",
+                 "input_cycle_time_s")
 
-    def __init__(
-        self,
-        inputs: Mapping[int, InputLayout],
-        tire1: Encoder,
-        tire2: Encoder,
-        estimate: Encoder,
-        input_cycle_time_s: Mapping[int, float],
-        input_encoders: Mapping[str, InputEncoder] | None = None,
-    ) -> None:
+    def __init__(self, inputs: Mapping[int, InputLayout], tire1: Encoder, tire2: Encoder,
+                 estimate: Encoder, input_cycle_time_s: Mapping[int, float],
+                 input_encoders: Mapping[str, InputEncoder] | None = None) -> None:
         super().__init__(inputs)
         # record name (EBC2, HRW, ...) -> its encoder
         self._input_encoders = dict(input_encoders or {})
@@ -105,11 +81,8 @@ class Codec(Decoder):
         )
 
     @classmethod
-    def from_files(
-        cls,
-        input_dbc_paths: PathLike | Iterable[PathLike],
-        output_dbc_paths: PathLike | Iterable[PathLike],
-    ) -> Codec:
+    def from_files(cls, input_dbc_paths: PathLike | Iterable[PathLike],
+                   output_dbc_paths: PathLike | Iterable[PathLike]) -> Codec:
         """Load and check the DBC files and compile the messages tirevs uses.
 
         Parameters
@@ -164,14 +137,9 @@ class Codec(Decoder):
             known = ", ".join(self._input_encoders)
             raise ValueError(f"unknown input message {name!r} (known: {known})") from None
 
-    def encode_input(
-        self,
-        name: str,
-        values: Mapping[str, float],
-        *,
-        source_address: int | None = None,
-        priority: int | None = None,
-    ) -> tuple[int, bytes]:
+    def encode_input(self, name: str, values: Mapping[str, float], *,
+                     source_address: int | None = None,
+                     priority: int | None = None) -> tuple[int, bytes]:
         """Build an input frame (what a brake, engine, transmission or GNSS ECU sends).
 
         The inverse of :meth:`decode`: ``values`` are SI values named as the fields of the
@@ -206,21 +174,11 @@ class Codec(Decoder):
         """
         return self._input_encoder(name).encode(name, values, source_address, priority)
 
-    def encode_tire1(
-        self,
-        location: int,
-        pressure_pa: float,
-        temperature_degc: float,
-        *,
-        tire_status: int,
-        threshold: int,
-        sensor_enable: int = 1,
-        electrical_fault: int = 0,
-        extended_pressure_support: int = 1,
-        leak_rate_pa_s: float = math.nan,
-        source_address: int | None = None,
-        priority: int | None = None,
-    ) -> tuple[int, bytes]:
+    def encode_tire1(self, location: int, pressure_pa: float, temperature_degc: float, *,
+                     tire_status: int, threshold: int, sensor_enable: int = 1,
+                     electrical_fault: int = 0, extended_pressure_support: int = 1,
+                     leak_rate_pa_s: float = math.nan, source_address: int | None = None,
+                     priority: int | None = None) -> tuple[int, bytes]:
         """Build a TIRE1 frame (PGN 65268) for one tire.
 
         Parameters
@@ -257,15 +215,10 @@ class Codec(Decoder):
              electrical_fault, extended_pressure_support, leak_rate_pa_s, threshold),
             source_address, priority)
 
-    def encode_tire2(
-        self,
-        location: int,
-        pressure_pa: float,
-        required_pressure_pa: float = math.nan,
-        *,
-        source_address: int | None = None,
-        priority: int | None = None,
-    ) -> tuple[int, bytes]:
+    def encode_tire2(self, location: int, pressure_pa: float,
+                     required_pressure_pa: float = math.nan, *,
+                     source_address: int | None = None,
+                     priority: int | None = None) -> tuple[int, bytes]:
         """Build a TIRE2 frame (PGN 64578) for one tire; bytes 6-8 are 0xFF.
 
         Parameters
@@ -282,26 +235,16 @@ class Codec(Decoder):
         Returns
         -------
         tuple of (int, bytes)
-            29-bit arbitration id and the 8 data bytes.
+            29-bit arbitration id and the 8 data bytes, of which bytes 6-8 are unused.
         """
         return self._tire2.encode(
             (location, pressure_pa, required_pressure_pa), source_address, priority
         )
 
-    def encode_estimate(
-        self,
-        location: int,
-        pressure_pa: float,
-        temperature_degc: float,
-        radius_m: float,
-        crr: float,
-        status: int,
-        quality: int,
-        counter: int,
-        *,
-        source_address: int | None = None,
-        priority: int | None = None,
-    ) -> tuple[int, bytes]:
+    def encode_estimate(self, location: int, pressure_pa: float, temperature_degc: float,
+                        radius_m: float, crr: float, status: int, quality: int, counter: int,
+                        *, source_address: int | None = None,
+                        priority: int | None = None) -> tuple[int, bytes]:
         """Build a TIREVS_EST frame (proprietary B, PGN 65346) for one tire.
 
         The layout and ranges are in ``docs/architecture-j1939.md``.
@@ -330,7 +273,7 @@ class Codec(Decoder):
         Returns
         -------
         tuple of (int, bytes)
-            29-bit arbitration id and the 8 data bytes.
+            29-bit arbitration id and the 8 data bytes, every bit of them used.
         """
         return self._estimate.encode(
             (location, pressure_pa, temperature_degc, radius_m, crr, status, quality,
