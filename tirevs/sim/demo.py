@@ -93,6 +93,68 @@ def _fmt(x: float, spec: str) -> str:
     return format(x, spec) if isinstance(x, (int, float)) and math.isfinite(x) else "  n/a"
 
 
+class _LiveTable:
+    """The live table: each wheel's published estimate beside the truth, redrawn in place
+    on a terminal."""
+
+    def __init__(self, out: TextIO | None, wheels: dict[int, str], published: _Published,
+                 truth: dict[int, TruthRow]) -> None:
+        self._out = out
+        self._wheels = wheels
+        self._published = published
+        self._truth = truth
+        self._tty = out is not None and hasattr(out, "isatty") and out.isatty()
+        self._lines_drawn = 0
+
+    def rows(self, sim_t: float) -> list[str]:
+        head = (f"t = {sim_t:6.1f} s  {'wheel':<11} {'P est/true kPa':>17} "
+                f"{'T est/true degC':>16} {'R est/true m':>17} {'C_rr est/true':>17}  warning")
+        rows = [head]
+        for loc, name in self._wheels.items():
+            e = self._published.est.get(loc, {})
+            tr = self._truth.get(loc)
+            lvl = self._published.threshold.get(loc, NOT_AVAILABLE)
+            status = int(e.get("status", 3)) if e else 3
+            ok = status == 0
+            p = e.get("pressure_pa", math.nan) / 1000.0 if ok else math.nan  # [kPa]
+            t = e.get("temperature_degc", math.nan) if ok else math.nan
+            r = e.get("radius_m", math.nan) if ok else math.nan
+            c = e.get("crr", math.nan) if ok else math.nan
+            rows.append(
+                f"{'':13}{name:<11} {_fmt(p, '8.1f')}/{_fmt(tr.pressure_kpa if tr else math.nan, '<8.1f')} "
+                f"{_fmt(t, '7.2f')}/{_fmt(tr.temperature_degc if tr else math.nan, '<8.2f')} "
+                f"{_fmt(r, '8.4f')}/{_fmt(tr.radius_m if tr else math.nan, '<8.4f')} "
+                f"{_fmt(c, '8.5f')}/{_fmt(tr.crr if tr else math.nan, '<8.5f')}  "
+                f"{LEVEL_NAMES.get(lvl, str(lvl))}")
+        return rows
+
+    def draw(self, sim_t: float) -> None:
+        out = self._out
+        if out is None:
+            return
+        rows = self.rows(sim_t)
+        if self._tty and self._lines_drawn:
+            out.write(f"\x1b[{self._lines_drawn}F")
+        out.write("\n".join(r + ("\x1b[K" if self._tty else "") for r in rows) + "\n")
+        out.flush()
+        self._lines_drawn = len(rows)
+
+
+def _final_errors(wheels: dict[int, str], published: _Published,
+                  truth: dict[int, TruthRow]) -> dict[str, dict[str, float]]:
+    """Each wheel's last valid published estimate against the truth at the end."""
+    final = {}
+    for loc, name in wheels.items():
+        e, tr = published.valid.get(loc, (None, None))[1], truth.get(loc)
+        if e and tr:
+            final[name] = {
+                "pressure_pct": 100 * (e["pressure_pa"] / 1000.0 - tr.pressure_kpa)
+                / tr.pressure_kpa,
+                "radius_pct": 100 * (e["radius_m"] - tr.radius_m) / tr.radius_m,
+                "temperature_degc": e["temperature_degc"] - tr.temperature_degc}
+    return final
+
+
 def run_demo(config: ServiceConfig, scenario: Scenario, *, speed: float = 10.0,
              out: TextIO | None = None, refresh_s: float = 0.5,
              stop_event: threading.Event | None = None,
@@ -113,51 +175,17 @@ def run_demo(config: ServiceConfig, scenario: Scenario, *, speed: float = 10.0,
     wheels = {w.location: w.name for w in cfg.wheels}
     truth: dict[int, TruthRow] = {}
     published = _Published(sim.codec)
+    table = _LiveTable(out, wheels, published, truth)
     service = Service(cfg)
     sender = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
     watcher = can.Bus(interface="virtual", channel=channel)
     notifier = can.Notifier(watcher, [published.on_message])
     transitions: dict[str, list[tuple[float, int]]] = {n: [] for n in wheels.values()}
-    tty = out is not None and hasattr(out, "isatty") and out.isatty()
     t_wall0 = clock()
     sim_t = 0.0
-    lines_drawn = 0
 
     def on_truth(row: TruthRow) -> None:
         truth[row.location] = row
-
-    def table() -> list[str]:
-        head = (f"t = {sim_t:6.1f} s  {'wheel':<11} {'P est/true kPa':>17} "
-                f"{'T est/true degC':>16} {'R est/true m':>17} {'C_rr est/true':>17}  warning")
-        rows = [head]
-        for loc, name in wheels.items():
-            e = published.est.get(loc, {})
-            tr = truth.get(loc)
-            lvl = published.threshold.get(loc, NOT_AVAILABLE)
-            status = int(e.get("status", 3)) if e else 3
-            ok = status == 0
-            p = e.get("pressure_pa", math.nan) / 1000.0 if ok else math.nan  # [kPa]
-            t = e.get("temperature_degc", math.nan) if ok else math.nan
-            r = e.get("radius_m", math.nan) if ok else math.nan
-            c = e.get("crr", math.nan) if ok else math.nan
-            rows.append(
-                f"{'':13}{name:<11} {_fmt(p, '8.1f')}/{_fmt(tr.pressure_kpa if tr else math.nan, '<8.1f')} "
-                f"{_fmt(t, '7.2f')}/{_fmt(tr.temperature_degc if tr else math.nan, '<8.2f')} "
-                f"{_fmt(r, '8.4f')}/{_fmt(tr.radius_m if tr else math.nan, '<8.4f')} "
-                f"{_fmt(c, '8.5f')}/{_fmt(tr.crr if tr else math.nan, '<8.5f')}  "
-                f"{LEVEL_NAMES.get(lvl, str(lvl))}")
-        return rows
-
-    def draw() -> None:
-        nonlocal lines_drawn
-        if out is None:
-            return
-        rows = table()
-        if tty and lines_drawn:
-            out.write(f"\x1b[{lines_drawn}F")
-        out.write("\n".join(r + ("\x1b[K" if tty else "") for r in rows) + "\n")
-        out.flush()
-        lines_drawn = len(rows)
 
     last_level = {loc: NOT_AVAILABLE for loc in wheels}
     service.start()
@@ -182,23 +210,15 @@ def run_demo(config: ServiceConfig, scenario: Scenario, *, speed: float = 10.0,
                     last_level[loc] = lvl
             if clock() - t_wall0 >= next_draw:
                 next_draw += refresh_s
-                draw()
+                table.draw(sim_t)
         # let the daemon publish what the last frames caused (briefly: once the inputs
         # stop, its estimates rightly turn stale)
         stop.wait(0.05)
-        draw()
+        table.draw(sim_t)
     finally:
         service.stop()
         notifier.stop()
         sender.shutdown()
         watcher.shutdown()
-    final = {}
-    for loc, name in wheels.items():
-        e, tr = published.valid.get(loc, (None, None))[1], truth.get(loc)
-        if e and tr:
-            final[name] = {
-                "pressure_pct": 100 * (e["pressure_pa"] / 1000.0 - tr.pressure_kpa)
-                / tr.pressure_kpa,
-                "radius_pct": 100 * (e["radius_m"] - tr.radius_m) / tr.radius_m,
-                "temperature_degc": e["temperature_degc"] - tr.temperature_degc}
-    return DemoResult(sim_t, clock() - t_wall0, transitions, final, published.frames)
+    return DemoResult(sim_t, clock() - t_wall0, transitions,
+                      _final_errors(wheels, published, truth), published.frames)
