@@ -3,9 +3,10 @@
 The bus simulator drives the paper's scenario (with its 20 % pressure drop) and sends its
 traffic on a python-can ``virtual`` channel; the daemon (:class:`tirevs.daemon.service.Service`)
 reads that channel, estimates every monitored tire and publishes its frames there. A third
-bus on the same channel receives the published frames and decodes them with cantools from
-the output DBC alone, which is what a truck's other ECUs would see. The live table puts
-each wheel's published estimate beside the simulator's ground truth, with the warning state.
+bus on the same channel receives the published frames and decodes them with the codec
+(:meth:`tirevs.j1939.codec.Codec.decode_output`), as a truck's other ECUs would read them. The
+live table puts each wheel's published estimate beside the simulator's ground truth, with
+the warning state.
 """
 
 from __future__ import annotations
@@ -15,15 +16,24 @@ import math
 import os
 import threading
 import time
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Callable, TextIO
+from typing import TextIO
 
 import can
 
 from tirevs.config import ServiceConfig
 from tirevs.daemon.service import Service
 from tirevs.engine.warning import EXTREME_UNDER, NO_WARNING, NOT_AVAILABLE, UNDER
+from tirevs.j1939.codec import Codec, OutputFrame
+from tirevs.j1939.ids import (
+    GLOBAL_ADDRESS,
+    PGN_ADDRESS_CLAIMED,
+    PGN_TIRE1,
+    PGN_TIRE2,
+    PGN_TIREVS_EST,
+    pgn_of,
+)
 from tirevs.sim.bussim import BusSimulator, TruthRow
 from tirevs.sim.simulator import Scenario
 
@@ -42,40 +52,107 @@ class DemoResult:
     frames_received: int
 
 
+#: what the daemon publishes, as :func:`pgn_of` reads it: the messages of the output DBC
+#: (the address claim is a PDU1 group, sent to the global address)
+_PUBLISHED_PGNS = frozenset({PGN_TIRE1, PGN_TIRE2, PGN_TIREVS_EST,
+                             PGN_ADDRESS_CLAIMED | GLOBAL_ADDRESS})
+
+
 class _Published:
-    """Decodes what the daemon publishes (TIREVS_EST, TIRE1), from the DBC alone."""
+    """Decodes what the daemon publishes (TIREVS_EST, TIRE1) with the codec.
 
-    def __init__(self, dbc_paths: list[Path]) -> None:
-        import cantools
+    The estimates are kept by location as the values of
+    :meth:`~tirevs.j1939.codec.Codec.decode_output` (SI units).
+    """
 
-        self.db = cantools.database.Database(frame_id_mask=0x03FFFF00)
-        for p in dbc_paths:
-            self.db.add_dbc_file(str(p))
-        self.est: dict[int, dict] = {}
-        self.valid: dict[int, tuple[float, dict]] = {}
+    def __init__(self, codec: Codec) -> None:
+        self.codec = codec
+        self.est: dict[int, Mapping[str, float]] = {}
+        self.valid: dict[int, tuple[float, Mapping[str, float]]] = {}
         self.threshold: dict[int, int] = {}
         self.frames = 0
 
     def on_message(self, msg: can.Message) -> None:
-        try:
-            m = self.db.get_message_by_frame_id(msg.arbitration_id)
-        except KeyError:
+        if pgn_of(msg.arbitration_id) not in _PUBLISHED_PGNS:
             return
         self.frames += 1
-        if m.name not in ("TIREVS_EST", "TIRE1"):
+        out = self.codec.decode_output(msg.arbitration_id, bytes(msg.data), msg.timestamp)
+        if not isinstance(out, OutputFrame) or out.pgn == PGN_TIRE2:
             return  # TIRE2, the address claim
-        values = m.decode(bytes(msg.data), decode_choices=False)
-        loc = int(values["TireLocation"])
-        if m.name == "TIREVS_EST":
+        values = out.values
+        loc = int(values["location"])
+        if out.pgn == PGN_TIREVS_EST:
             self.est[loc] = values
-            if int(values["EstimatorStatus"]) == 0:
+            if int(values["status"]) == 0:
                 self.valid[loc] = (msg.timestamp, values)
-        elif m.name == "TIRE1":
-            self.threshold[loc] = int(values["TirePressureThresholdDetection"])
+        else:
+            self.threshold[loc] = int(values["threshold"])
 
 
 def _fmt(x: float, spec: str) -> str:
     return format(x, spec) if isinstance(x, (int, float)) and math.isfinite(x) else "  n/a"
+
+
+class _LiveTable:
+    """The live table: each wheel's published estimate beside the truth, redrawn in place
+    on a terminal."""
+
+    def __init__(self, out: TextIO | None, wheels: dict[int, str], published: _Published,
+                 truth: dict[int, TruthRow]) -> None:
+        self._out = out
+        self._wheels = wheels
+        self._published = published
+        self._truth = truth
+        self._tty = out is not None and hasattr(out, "isatty") and out.isatty()
+        self._lines_drawn = 0
+
+    def rows(self, sim_t: float) -> list[str]:
+        head = (f"t = {sim_t:6.1f} s  {'wheel':<11} {'P est/true kPa':>17} "
+                f"{'T est/true degC':>16} {'R est/true m':>17} {'C_rr est/true':>17}  warning")
+        rows = [head]
+        for loc, name in self._wheels.items():
+            e = self._published.est.get(loc, {})
+            tr = self._truth.get(loc)
+            lvl = self._published.threshold.get(loc, NOT_AVAILABLE)
+            status = int(e.get("status", 3)) if e else 3
+            ok = status == 0
+            p = e.get("pressure_pa", math.nan) / 1000.0 if ok else math.nan  # [kPa]
+            t = e.get("temperature_degc", math.nan) if ok else math.nan
+            r = e.get("radius_m", math.nan) if ok else math.nan
+            c = e.get("crr", math.nan) if ok else math.nan
+            rows.append(
+                f"{'':13}{name:<11} {_fmt(p, '8.1f')}/{_fmt(tr.pressure_kpa if tr else math.nan, '<8.1f')} "
+                f"{_fmt(t, '7.2f')}/{_fmt(tr.temperature_degc if tr else math.nan, '<8.2f')} "
+                f"{_fmt(r, '8.4f')}/{_fmt(tr.radius_m if tr else math.nan, '<8.4f')} "
+                f"{_fmt(c, '8.5f')}/{_fmt(tr.crr if tr else math.nan, '<8.5f')}  "
+                f"{LEVEL_NAMES.get(lvl, str(lvl))}")
+        return rows
+
+    def draw(self, sim_t: float) -> None:
+        out = self._out
+        if out is None:
+            return
+        rows = self.rows(sim_t)
+        if self._tty and self._lines_drawn:
+            out.write(f"\x1b[{self._lines_drawn}F")
+        out.write("\n".join(r + ("\x1b[K" if self._tty else "") for r in rows) + "\n")
+        out.flush()
+        self._lines_drawn = len(rows)
+
+
+def _final_errors(wheels: dict[int, str], published: _Published,
+                  truth: dict[int, TruthRow]) -> dict[str, dict[str, float]]:
+    """Each wheel's last valid published estimate against the truth at the end."""
+    final = {}
+    for loc, name in wheels.items():
+        e, tr = published.valid.get(loc, (None, None))[1], truth.get(loc)
+        if e and tr:
+            final[name] = {
+                "pressure_pct": 100 * (e["pressure_pa"] / 1000.0 - tr.pressure_kpa)
+                / tr.pressure_kpa,
+                "radius_pct": 100 * (e["radius_m"] - tr.radius_m) / tr.radius_m,
+                "temperature_degc": e["temperature_degc"] - tr.temperature_degc}
+    return final
 
 
 def run_demo(config: ServiceConfig, scenario: Scenario, *, speed: float = 10.0,
@@ -97,52 +174,18 @@ def run_demo(config: ServiceConfig, scenario: Scenario, *, speed: float = 10.0,
     sim = BusSimulator(cfg, scenario)
     wheels = {w.location: w.name for w in cfg.wheels}
     truth: dict[int, TruthRow] = {}
-    published = _Published([cfg.resolve(p) for p in cfg.dbc.outputs])
+    published = _Published(sim.codec)
+    table = _LiveTable(out, wheels, published, truth)
     service = Service(cfg)
     sender = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
     watcher = can.Bus(interface="virtual", channel=channel)
     notifier = can.Notifier(watcher, [published.on_message])
     transitions: dict[str, list[tuple[float, int]]] = {n: [] for n in wheels.values()}
-    tty = out is not None and hasattr(out, "isatty") and out.isatty()
     t_wall0 = clock()
     sim_t = 0.0
-    lines_drawn = 0
 
     def on_truth(row: TruthRow) -> None:
         truth[row.location] = row
-
-    def table() -> list[str]:
-        head = (f"t = {sim_t:6.1f} s  {'wheel':<11} {'P est/true kPa':>17} "
-                f"{'T est/true degC':>16} {'R est/true m':>17} {'C_rr est/true':>17}  warning")
-        rows = [head]
-        for loc, name in wheels.items():
-            e = published.est.get(loc, {})
-            tr = truth.get(loc)
-            lvl = published.threshold.get(loc, NOT_AVAILABLE)
-            status = int(e.get("EstimatorStatus", 3)) if e else 3
-            ok = status == 0
-            p = e.get("TirePressure", math.nan) if ok else math.nan
-            t = e.get("TireTemperature", math.nan) if ok else math.nan
-            r = e.get("EffectiveRadius", math.nan) if ok else math.nan
-            c = e.get("RollingResistanceCoeff", math.nan) if ok else math.nan
-            rows.append(
-                f"{'':13}{name:<11} {_fmt(p, '8.1f')}/{_fmt(tr.pressure_kpa if tr else math.nan, '<8.1f')} "
-                f"{_fmt(t, '7.2f')}/{_fmt(tr.temperature_degc if tr else math.nan, '<8.2f')} "
-                f"{_fmt(r, '8.4f')}/{_fmt(tr.radius_m if tr else math.nan, '<8.4f')} "
-                f"{_fmt(c, '8.5f')}/{_fmt(tr.crr if tr else math.nan, '<8.5f')}  "
-                f"{LEVEL_NAMES.get(lvl, str(lvl))}")
-        return rows
-
-    def draw() -> None:
-        nonlocal lines_drawn
-        if out is None:
-            return
-        rows = table()
-        if tty and lines_drawn:
-            out.write(f"\x1b[{lines_drawn}F")
-        out.write("\n".join(r + ("\x1b[K" if tty else "") for r in rows) + "\n")
-        out.flush()
-        lines_drawn = len(rows)
 
     last_level = {loc: NOT_AVAILABLE for loc in wheels}
     service.start()
@@ -167,22 +210,15 @@ def run_demo(config: ServiceConfig, scenario: Scenario, *, speed: float = 10.0,
                     last_level[loc] = lvl
             if clock() - t_wall0 >= next_draw:
                 next_draw += refresh_s
-                draw()
+                table.draw(sim_t)
         # let the daemon publish what the last frames caused (briefly: once the inputs
         # stop, its estimates rightly turn stale)
         stop.wait(0.05)
-        draw()
+        table.draw(sim_t)
     finally:
         service.stop()
         notifier.stop()
         sender.shutdown()
         watcher.shutdown()
-    final = {}
-    for loc, name in wheels.items():
-        e, tr = published.valid.get(loc, (None, None))[1], truth.get(loc)
-        if e and tr:
-            final[name] = {
-                "pressure_pct": 100 * (e["TirePressure"] - tr.pressure_kpa) / tr.pressure_kpa,
-                "radius_pct": 100 * (e["EffectiveRadius"] - tr.radius_m) / tr.radius_m,
-                "temperature_degc": e["TireTemperature"] - tr.temperature_degc}
-    return DemoResult(sim_t, clock() - t_wall0, transitions, final, published.frames)
+    return DemoResult(sim_t, clock() - t_wall0, transitions,
+                      _final_errors(wheels, published, truth), published.frames)
