@@ -64,6 +64,8 @@ def _tirevs(args: list[str], cwd: Path, stdout_name: str | None = None) -> None:
         for pat in _WALL:
             text = pat.sub(b"<wall>", text)
         text = _LOGGER.sub(rb"\1\2 tirevs: ", text)
+        # the source tree's own path (the fixtures' paths are printed): the same in any clone
+        text = text.replace(os.fsencode(ROOT), b"<root>")
         (cwd / stdout_name).write_bytes(text + f"exit {done.returncode}\n".encode())
 
 
