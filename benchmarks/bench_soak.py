@@ -20,7 +20,7 @@ against the real service. Here the engine sees about a hundred thousand frames p
 and a day takes minutes on one core.
 
 The drive: the paper's truck (configs/paper-truck-virtual.yaml, both driven rear wheels)
-through :class:`tirevs.sim.bussim.BusSimulator` with the other ECUs' background traffic, on a
+through :class:`tirevs.sim.BusSimulator` with the other ECUs' background traffic, on a
 drive cycle that repeats every hour (14, 20, 10 and 17 m/s), with a 25 % pressure drop on
 both tires for ten minutes in the sixth hour (a warning raised and cleared).
 
@@ -62,8 +62,8 @@ from faults.scenarios import random_frame  # noqa: E402
 
 from tirevs.config import load_service_config  # noqa: E402
 from tirevs.engine.engine import Engine  # noqa: E402
-from tirevs.sim.bussim import BusSimulator  # noqa: E402
-from tirevs.sim.simulator import PressureEvent, SpeedProfile, load_scenario  # noqa: E402
+from tirevs.sim import BusSimulator, PressureEvent, load_scenario  # noqa: E402
+from tirevs.sim.scenario import SpeedProfile  # noqa: E402
 
 CONFIG = ROOT / "configs" / "paper-truck-virtual.yaml"
 SCENARIO = ROOT / "configs" / "scenarios" / "nominal-10min.yaml"

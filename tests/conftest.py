@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from tirevs.sim.simulator import PAPER_SCENARIO, load_scenario
+from tirevs.sim import PAPER_SCENARIO, load_scenario
 
 
 @pytest.fixture(scope="session")

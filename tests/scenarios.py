@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from tirevs.sim.simulator import PressureEvent
+from tirevs.sim import PressureEvent
 
 
 def short(sc, duration_s=40.0, period_s=None, events=(), **changes):

@@ -1,6 +1,6 @@
 """The truck on the bus: plant physics, the traffic it sends, logs, truth and the bus sender.
 
-Reference values: :func:`tirevs.sim.simulator.simulate` for the physics (the same RK4 of the same
+Reference values: :func:`tirevs.sim.simulate` for the physics (the same RK4 of the same
 equations, so agreement to float rounding), the DBC scaling for the frames (a noise-free
 frame decodes to the truth within half a step), can.LogReader for the candump format.
 """
@@ -34,16 +34,18 @@ from tirevs.j1939.ids import (
     pgn_of,
 )
 from tirevs.logs.candump import DEFAULT_EPOCH_S, write_candump_log
-from tirevs.sim.bussim import (
+from tirevs.sim import (
     BACKGROUND,
     TRUTH_COLUMNS,
     BusSimulator,
+    PressureEvent,
     bus_scenario,
     max_stable_step_s,
     run_simulation,
     send_to_bus,
+    simulate,
 )
-from tirevs.sim.simulator import Measurement, PressureEvent, SpeedProfile, simulate
+from tirevs.sim.scenario import Measurement, SpeedProfile
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -378,7 +380,7 @@ def test_send_to_virtual_bus_as_fast_as_possible(config, paper_scenario):
 def test_send_errors_are_counted_and_warnings_rate_limited(caplog):
     clock = FakeClock()
     frames = [(0.001 * i, 0x18FEF100, bytes(8)) for i in range(50)]
-    with caplog.at_level(logging.WARNING, logger="tirevs.sim.bussim"):
+    with caplog.at_level(logging.WARNING, logger="tirevs.sim.sender"):
         stats = send_to_bus(frames, RefusingBus(), stop_event=clock, clock=clock)
     assert (stats.sent, stats.errors, stats.stopped) == (0, 50, False)
     # 50 errors, a 1 ms back-off each on the stop event: 50 ms, one warning per 5 s

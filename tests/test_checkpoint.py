@@ -24,7 +24,7 @@ from tirevs.engine.checkpoint import (
     write_checkpoint,
 )
 from tirevs.engine.engine import Engine
-from tirevs.sim.simulator import simulate
+from tirevs.sim import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 WHEELS = [WheelCheckpoint(0x10, 31.5, 8.31, 0.4, 0.01, 2),

@@ -24,8 +24,7 @@ import pytest
 
 from tirevs.config import load_service_config
 from tirevs.daemon.service import Service
-from tirevs.sim.bussim import BusSimulator
-from tirevs.sim.simulator import load_scenario
+from tirevs.sim import BusSimulator, load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "paper-truck-virtual.yaml"

@@ -11,7 +11,7 @@ from scenarios import DROP, short
 
 from tirevs.datatypes import Sample
 from tirevs.estimators import InitialGuess, make_estimator
-from tirevs.sim.simulator import simulate
+from tirevs.sim import simulate
 
 MISMATCH = {
     "case4": {"tau0_s": 2000.0, "tau_inf_s": 1000.0},
@@ -93,7 +93,7 @@ def test_unknown_estimator_and_gain():
 def test_low_speed_keeps_the_substep_stable(paper_scenario):
     # the slip mode stiffens as 1/omega: at 2 m/s it is ~3000 1/s, where a fixed 1 ms Euler
     # substep would blow up; the substep follows it
-    from tirevs.sim.simulator import SpeedProfile
+    from tirevs.sim.scenario import SpeedProfile
     sc = short(paper_scenario, duration_s=60.0, period_s=0.02,
                speed=SpeedProfile("table", points=((0.0, 14.0), (20.0, 2.0), (40.0, 2.0),
                                                    (60.0, 8.0))))

@@ -13,7 +13,7 @@ from scenarios import short
 
 from tirevs.config import load_service_config
 from tirevs.engine.engine import Engine
-from tirevs.sim.simulator import PressureEvent, simulate
+from tirevs.sim import PressureEvent, simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "paper-truck-virtual.yaml"

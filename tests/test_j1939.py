@@ -18,7 +18,7 @@ from tirevs.daemon.service import Service
 from tirevs.engine.engine import Engine
 from tirevs.j1939.address import AddressClaimer, ClaimState, J1939Name, TokenBucket
 from tirevs.j1939.ids import NULL_ADDRESS, j1939_id
-from tirevs.sim.simulator import simulate
+from tirevs.sim import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "paper-truck-virtual.yaml"
@@ -65,7 +65,7 @@ def _engine_run(extra=(), **output):
     if output:
         cfg = dataclasses.replace(cfg, output=dataclasses.replace(cfg.output, **output))
     eng = Engine(cfg)
-    from tirevs.sim.simulator import PAPER_SCENARIO, load_scenario
+    from tirevs.sim import PAPER_SCENARIO, load_scenario
     frames = frames_from_sim(simulate(short(load_scenario(PAPER_SCENARIO), duration_s=10.0,
                                             period_s=0.02)))
     frames = sorted(list(frames) + list(extra), key=lambda f: f[0])
@@ -118,7 +118,7 @@ def test_contending_node_on_the_virtual_bus(contender, silenced):
     seen: list[can.Message] = []
 
     def feed():
-        from tirevs.sim.simulator import PAPER_SCENARIO, load_scenario
+        from tirevs.sim import PAPER_SCENARIO, load_scenario
         frames = frames_from_sim(simulate(short(load_scenario(PAPER_SCENARIO), duration_s=4.0,
                                                 period_s=0.02)))
         sender = can.Bus(interface="virtual", channel=channel)

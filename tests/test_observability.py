@@ -19,7 +19,7 @@ from tirevs.paper.observability import (
     observability_at,
     regular_points,
 )
-from tirevs.sim.simulator import PAPER_SCENARIO, load_scenario, simulate
+from tirevs.sim import PAPER_SCENARIO, load_scenario, simulate
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -11,14 +11,8 @@ from scenarios import short
 
 from tirevs import model
 from tirevs.errors import ConfigError
-from tirevs.sim.simulator import (
-    Measurement,
-    Noise,
-    PressureEvent,
-    SpeedProfile,
-    load_scenario,
-    simulate,
-)
+from tirevs.sim import load_scenario, simulate
+from tirevs.sim.scenario import Measurement, Noise, PressureEvent, SpeedProfile
 
 
 def test_speed_held_and_pressure_follows_temperature(paper_scenario):

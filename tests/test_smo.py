@@ -25,7 +25,7 @@ from tirevs.estimators.smo import (
     sensitivities,
 )
 from tirevs.model import BAR_TO_PA, ModelParams
-from tirevs.sim.simulator import simulate
+from tirevs.sim import simulate
 
 pytestmark = pytest.mark.timeout(120)
 

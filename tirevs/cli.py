@@ -85,7 +85,7 @@ def _cmd_observability(args: argparse.Namespace) -> int:
     import dataclasses
 
     from tirevs.paper.observability import observability_along
-    from tirevs.sim.simulator import PAPER_SCENARIO, load_scenario, simulate
+    from tirevs.sim import PAPER_SCENARIO, load_scenario, simulate
 
     sc = load_scenario(args.scenario or PAPER_SCENARIO)
     if args.points < 1:
@@ -144,8 +144,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     import dataclasses
     import threading
 
-    from tirevs.sim.bussim import run_simulation
-    from tirevs.sim.simulator import load_scenario
+    from tirevs.sim import load_scenario, run_simulation
 
     cfg = _load_config(args.config, args)
     sc = load_scenario(args.scenario)
@@ -240,8 +239,8 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
 def _cmd_demo(args: argparse.Namespace) -> int:
     import dataclasses
 
+    from tirevs.sim import load_scenario
     from tirevs.sim.demo import LEVEL_NAMES, run_demo
-    from tirevs.sim.simulator import load_scenario
 
     if args.speed <= 0:
         raise TirevsError("--speed must be > 0")

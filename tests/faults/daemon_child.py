@@ -22,8 +22,7 @@ from can.interfaces.virtual import VirtualBus
 
 from tirevs.config import load_service_config
 from tirevs.daemon.service import Service, install_signal_handlers
-from tirevs.sim.bussim import BusSimulator
-from tirevs.sim.simulator import load_scenario
+from tirevs.sim import BusSimulator, load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -2,7 +2,7 @@
 
 One :class:`FaultRun` is one daemon (:class:`tirevs.daemon.service.Service`, opening its own bus
 from the configuration, with its kernel-style receive filters) on a fresh virtual channel,
-fed by a simulated truck (:class:`tirevs.sim.bussim.BusSimulator`: the paper's truck at 14 m/s,
+fed by a simulated truck (:class:`tirevs.sim.BusSimulator`: the paper's truck at 14 m/s,
 both driven rear wheels monitored through HRW, background traffic of other ECUs) and watched
 by a separate listener bus that decodes everything the daemon publishes
 (:class:`~faults.outputs.OutputChecker`).
@@ -66,8 +66,7 @@ from can.interfaces.virtual import VirtualBus
 from tirevs.config import ServiceConfig, load_service_config
 from tirevs.daemon.service import Service
 from tirevs.engine.engine import Engine
-from tirevs.sim.bussim import BusSimulator
-from tirevs.sim.simulator import load_scenario
+from tirevs.sim import BusSimulator, load_scenario
 
 from .outputs import OutputChecker
 

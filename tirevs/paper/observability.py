@@ -42,7 +42,7 @@ import sympy as sp
 
 from tirevs import model
 from tirevs.model import N_STATES, STATE_NAMES, STATE_UNITS, ModelParams
-from tirevs.sim.simulator import SimResult
+from tirevs.sim import SimResult
 
 #: number of outputs p and of stacked blocks n in eq. (16)
 N_OUTPUTS = 2

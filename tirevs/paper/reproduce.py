@@ -27,7 +27,7 @@ from tirevs.config import CONFIG_DIR, read_yaml
 from tirevs.errors import ConfigError
 from tirevs.estimators import ESTIMATORS, make_estimator
 from tirevs.paper.metrics import paper_errors
-from tirevs.sim.simulator import PAPER_SCENARIO, PressureEvent, Scenario, load_scenario, simulate
+from tirevs.sim import PAPER_SCENARIO, PressureEvent, Scenario, load_scenario, simulate
 
 log = logging.getLogger(__name__)
 

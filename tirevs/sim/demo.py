@@ -24,8 +24,9 @@ import can
 from tirevs.config import ServiceConfig
 from tirevs.daemon.service import Service
 from tirevs.engine.warning import EXTREME_UNDER, NO_WARNING, NOT_AVAILABLE, UNDER
-from tirevs.sim.bussim import BusSimulator, TruthRow
-from tirevs.sim.simulator import Scenario
+from tirevs.sim.scenario import Scenario
+from tirevs.sim.traffic import BusSimulator
+from tirevs.sim.truth import TruthRow
 
 LEVEL_NAMES = {NO_WARNING: "ok", UNDER: "UNDER-INFLATED", EXTREME_UNDER: "EXTREME",
                NOT_AVAILABLE: "n/a"}

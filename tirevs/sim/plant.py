@@ -1,0 +1,316 @@
+"""The plant: the paper's truck, eq. (14), integrated by a fixed-step fourth-order Runge-Kutta
+with the speed controller of section IV, compiled with numba: :func:`quarter_car_kernel` for the
+paper's quarter car (:func:`tirevs.sim.simulator.simulate`), :func:`truck_kernel` for ``n``
+wheels sharing one vehicle speed (:class:`tirevs.sim.traffic.BusSimulator`).
+
+The two kernels are kept apart for now: with numba's fastmath, one loop over ``n`` wheels
+does not give the quarter car's last bits (see docs/architecture-sim.md).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Final
+
+import numpy as np
+from numba import njit
+
+from tirevs import model
+from tirevs.model import FASTMATH, ModelParams
+from tirevs.sim.scenario import PressureEvent
+
+_RK4_LIMIT: Final = 2.785  # RK4's stability interval on the negative real axis
+
+
+def event_rows(events: Sequence[PressureEvent]) -> np.ndarray:
+    """Events as kernel rows ``[kind code, start_s, end_s, fraction, rate_kpa_per_min]``."""
+    return np.array([[e.code(), e.start_s, e.end_s, e.fraction, e.rate_kpa_per_min]
+                     for e in events], dtype=float).reshape(-1, 5)
+
+
+def event_array(per_wheel: Sequence[Sequence[PressureEvent]]) -> np.ndarray:
+    """Events as a (wheels, events, 5) array, padded with events that never start."""
+    width = max([len(ev) for ev in per_wheel] + [1])
+    out = np.empty((len(per_wheel), width, 5))
+    out[:] = (1.0, math.inf, math.inf, 0.0, 0.0)
+    for k, ev in enumerate(per_wheel):
+        for j, e in enumerate(ev):
+            out[k, j] = (e.code(), e.start_s, e.end_s, e.fraction, e.rate_kpa_per_min)
+    return out
+
+
+def max_stable_step_s(params: ModelParams | np.ndarray, v_mps: float) -> float:
+    """Largest RK4 step [s] that keeps the wheel mode stable at speed ``v_mps``.
+
+    The wheel mode of eq. (14) has the eigenvalue ``-R^2 F_z mu'(0) / (J max(v, v_floor))``
+    with ``mu'(0) = 2 mu0 / lam0`` the slope of eq. (2) at zero slip; RK4 is stable while
+    ``h |lambda| < 2.785``.
+
+    Parameters
+    ----------
+    params : ModelParams or ndarray
+        The plant, or its packed vector.
+    v_mps : float
+        Vehicle speed [m/s]; the bound shrinks with it, down to the slip floor.
+    """
+    prm = params.to_array() if isinstance(params, ModelParams) else params
+    slope = 2.0 * prm[model.I_MU0] / prm[model.I_LAM0]
+    radius = prm[model.I_RL]
+    speed = max(abs(v_mps), prm[model.I_VFLOOR])
+    rate = radius * radius * prm[model.I_FZ] * slope / (prm[model.I_J] * speed)
+    return _RK4_LIMIT / rate
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def air_fraction(t: float, events: np.ndarray, p0: float) -> float:
+    """Fraction of the initial air mass in the tire at time ``t`` [s]: ``events`` rows
+    ``[kind code, start_s, end_s, fraction, rate_kpa_per_min]`` (:func:`event_array`)."""
+    m = 1.0
+    for k in range(events.shape[0]):
+        kind = events[k, 0]
+        start = events[k, 1]
+        end = events[k, 2]
+        if t < start:
+            continue
+        if kind == 0.0:
+            if t < end:
+                m *= 1.0 - events[k, 3]
+        elif kind == 1.0:
+            m *= 1.0 - events[k, 3]
+        else:
+            rate_bar_s = events[k, 4] / 100.0 / 60.0
+            dur = (t if t < end else end) - start
+            m -= rate_bar_s * dur / p0
+    return m if m > 0.0 else 0.0
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def speed_ref(t: float, pts: np.ndarray, interp: bool) -> float:
+    """The reference speed [m/s] at ``t`` [s]: rows ``[t_s, v_mps]``, held or interpolated."""
+    n = pts.shape[0]
+    if t <= pts[0, 0] or n == 1:
+        return pts[0, 1]
+    if t >= pts[n - 1, 0]:
+        return pts[n - 1, 1]
+    # binary search for the segment
+    lo = 0
+    hi = n - 1
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if pts[mid, 0] <= t:
+            lo = mid
+        else:
+            hi = mid
+    if not interp:
+        return pts[lo, 1]
+    t0 = pts[lo, 0]
+    t1 = pts[hi, 0]
+    return pts[lo, 1] + (pts[hi, 1] - pts[lo, 1]) * (t - t0) / (t1 - t0)
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def quarter_car_kernel(prm, x0, t_amb, h, n_steps, every, pts, interp, events, ctrl, noise_v,
+                  noise_w, noise_u, noise_kind, noise_level, torque_level, quant, fb_measured):
+    """Integrate the plant; write truth and measurements every ``every`` steps."""
+    n_out = n_steps // every + 1
+    out = np.empty((11, n_out))
+    v = x0[0]
+    w = x0[1]
+    temp = x0[2]
+    p0 = x0[3]
+    t0_temp = x0[2]
+    kp = ctrl[0]
+    ki = ctrl[1]
+    kd = ctrl[2]
+    ulim = ctrl[3]
+    # bumpless start: the integrator holds the torque of the initial steady state
+    _, u_ss, _ = model.steady_state(v, temp, p0, prm)
+    integ = u_ss
+    v_fb = v
+    prev_err = speed_ref(0.0, pts, interp) - v
+    k_out = 0
+    u = u_ss
+    for i in range(n_steps + 1):
+        t = i * h
+        m = air_fraction(t, events, p0)
+        p = model.ideal_gas_pressure(temp, t0_temp, p0) * m
+        # controller at the plant rate
+        err = speed_ref(t, pts, interp) - v_fb
+        u = kp * err + integ + kd * (err - prev_err) / h
+        if u > ulim:
+            u = ulim
+        elif u < -ulim:
+            u = -ulim
+        else:
+            integ += ki * err * h
+        prev_err = err
+        if i % every == 0:
+            j = k_out
+            radius = model.effective_radius(p, v, prm)
+            out[0, j] = t
+            out[1, j] = v
+            out[2, j] = w
+            out[3, j] = temp
+            out[4, j] = p
+            out[5, j] = radius
+            out[6, j] = model.crr(temp, p, v, prm)
+            out[7, j] = u
+            if noise_kind == 0:
+                sv = noise_level * abs(v)
+                sw = noise_level * abs(w)
+            else:
+                sv = math.sqrt(noise_level * abs(v))
+                sw = math.sqrt(noise_level * abs(w))
+            vm = v + sv * noise_v[j]
+            wm = w + sw * noise_w[j]
+            um = u + torque_level * abs(u) * noise_u[j]
+            if quant[0] > 0.0:
+                vm = quant[0] * math.floor(vm / quant[0] + 0.5)
+            if quant[1] > 0.0:
+                wm = quant[1] * math.floor(wm / quant[1] + 0.5)
+            if quant[2] > 0.0:
+                um = quant[2] * math.floor(um / quant[2] + 0.5)
+            out[8, j] = vm
+            out[9, j] = wm
+            out[10, j] = um
+            k_out += 1
+            if fb_measured:
+                v_fb = vm
+        if not fb_measured:
+            v_fb = v
+        if i == n_steps:
+            break
+        # RK4 on (v, omega, T); pressure follows T through (6) at the event's air fraction
+        tm = t + 0.5 * h
+        m_mid = air_fraction(tm, events, p0)
+        m_end = air_fraction(t + h, events, p0)
+        a1, b1, c1 = model.derivatives(v, w, temp, p, u, t_amb, prm)
+        p2 = model.ideal_gas_pressure(temp + 0.5 * h * c1, t0_temp, p0) * m_mid
+        a2, b2, c2 = model.derivatives(v + 0.5 * h * a1, w + 0.5 * h * b1, temp + 0.5 * h * c1,
+                                       p2, u, t_amb, prm)
+        p3 = model.ideal_gas_pressure(temp + 0.5 * h * c2, t0_temp, p0) * m_mid
+        a3, b3, c3 = model.derivatives(v + 0.5 * h * a2, w + 0.5 * h * b2, temp + 0.5 * h * c2,
+                                       p3, u, t_amb, prm)
+        p4 = model.ideal_gas_pressure(temp + h * c3, t0_temp, p0) * m_end
+        a4, b4, c4 = model.derivatives(v + h * a3, w + h * b3, temp + h * c3, p4, u, t_amb, prm)
+        v += h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        w += h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+        temp += h / 6.0 * (c1 + 2.0 * c2 + 2.0 * c3 + c4)
+    return out[:, :k_out]
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def _stage(f, v, dv, omega, db, temp, dc, m, uk, t_amb, t0_temp, p0, prm, b_out, c_out):
+    """One RK4 stage of every wheel at ``state + f * slope``: the wheels' omega and
+    temperature slopes into ``b_out``, ``c_out``; returns the vehicle acceleration averaged
+    over the wheels (the pressure follows the stage's temperature at air fraction ``m``)."""
+    nw = omega.shape[0]
+    acc = 0.0
+    for k in range(nw):
+        tk = temp[k] + f * dc[k]
+        pk = model.ideal_gas_pressure(tk, t0_temp, p0) * m[k]
+        a, b_out[k], c_out[k] = model.derivatives(v + f * dv, omega[k] + f * db[k], tk, pk,
+                                                  uk[k], t_amb, prm)
+        acc += a
+    return acc / nw
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def truck_kernel(prm, state, omega, temp, driven, events, consts, pts, interp, ctrl, j0, n,
+                  fb_steps, fb_z, rec):
+    """Integrate ``n`` steps from step ``j0``; ``rec[i]`` gets the state at step ``j0 + i``.
+
+    ``state`` = [v, integrator, previous error, speed fed back, torque] and the wheels'
+    ``omega`` and ``temp`` are updated in place; ``rec[i]`` = [v, u, omega_k..., T_k...,
+    P_k...]. The controller and the RK4 stages are those of :func:`quarter_car_kernel`
+    with the vehicle acceleration averaged over the wheels, ``n M dv/dt = sum_i (...)``.
+    """
+    nw = omega.shape[0]
+    h = consts[0]
+    t_amb = consts[1]
+    t0_temp = consts[2]
+    p0 = consts[3]
+    noise_kind = consts[4]
+    noise_level = consts[5]
+    fb_measured = consts[6] > 0.5
+    kp = ctrl[0]
+    ki = ctrl[1]
+    kd = ctrl[2]
+    ulim = ctrl[3]
+    v = state[0]
+    integ = state[1]
+    prev_err = state[2]
+    v_fb = state[3]
+    u = state[4]
+    p = np.empty(nw)
+    uk = np.empty(nw)
+    m_mid = np.empty(nw)
+    m_end = np.empty(nw)
+    b1 = np.empty(nw)
+    c1 = np.empty(nw)
+    b2 = np.empty(nw)
+    c2 = np.empty(nw)
+    b3 = np.empty(nw)
+    c3 = np.empty(nw)
+    b4 = np.empty(nw)
+    c4 = np.empty(nw)
+    k_fb = 0
+    for i in range(n):
+        t = (j0 + i) * h
+        for k in range(nw):
+            p[k] = model.ideal_gas_pressure(temp[k], t0_temp, p0) * air_fraction(t, events[k],
+                                                                                  p0)
+        err = speed_ref(t, pts, interp) - v_fb
+        u = kp * err + integ + kd * (err - prev_err) / h
+        if u > ulim:
+            u = ulim
+        elif u < -ulim:
+            u = -ulim
+        else:
+            integ += ki * err * h
+        prev_err = err
+        rec[i, 0] = v
+        rec[i, 1] = u
+        for k in range(nw):
+            rec[i, 2 + k] = omega[k]
+            rec[i, 2 + nw + k] = temp[k]
+            rec[i, 2 + 2 * nw + k] = p[k]
+            uk[k] = u if driven[k] else 0.0
+        if fb_measured:
+            # the controller reads CCVS1: a new noisy speed at each of its frames
+            if k_fb < fb_steps.shape[0] and fb_steps[k_fb] == i:
+                if noise_kind == 0:
+                    sv = noise_level * abs(v)
+                else:
+                    sv = math.sqrt(noise_level * abs(v))
+                v_fb = v + sv * fb_z[k_fb]
+                k_fb += 1
+        else:
+            v_fb = v
+        tm = t + 0.5 * h
+        for k in range(nw):
+            m_mid[k] = air_fraction(tm, events[k], p0)
+            m_end[k] = air_fraction(t + h, events[k], p0)
+        dv1 = 0.0
+        for k in range(nw):
+            a, b1[k], c1[k] = model.derivatives(v, omega[k], temp[k], p[k], uk[k], t_amb, prm)
+            dv1 += a
+        dv1 /= nw
+        dv2 = _stage(0.5 * h, v, dv1, omega, b1, temp, c1, m_mid, uk, t_amb, t0_temp, p0,
+                     prm, b2, c2)
+        dv3 = _stage(0.5 * h, v, dv2, omega, b2, temp, c2, m_mid, uk, t_amb, t0_temp, p0,
+                     prm, b3, c3)
+        dv4 = _stage(h, v, dv3, omega, b3, temp, c3, m_end, uk, t_amb, t0_temp, p0, prm,
+                     b4, c4)
+        v += h / 6.0 * (dv1 + 2.0 * dv2 + 2.0 * dv3 + dv4)
+        for k in range(nw):
+            omega[k] += h / 6.0 * (b1[k] + 2.0 * b2[k] + 2.0 * b3[k] + b4[k])
+            temp[k] += h / 6.0 * (c1[k] + 2.0 * c2[k] + 2.0 * c3[k] + c4[k])
+    state[0] = v
+    state[1] = integ
+    state[2] = prev_err
+    state[3] = v_fb
+    state[4] = u
+
+
