@@ -52,14 +52,14 @@ def main() -> None:
               f"   target <= 1 s: {'met' if best <= 1.0 else 'NOT met'}")
     # baseline: the same kernel interpreted, on 2 s, extrapolated
     short = dataclasses.replace(sc, duration_s=2.0)
-    orig = simulator.integrate
-    simulator.integrate = orig.py_func
+    orig = simulator.quarter_car_kernel
+    simulator.quarter_car_kernel = orig.py_func
     try:
         t0 = time.perf_counter()
         simulate(short)
         interp = (time.perf_counter() - t0) * sc.duration_s / short.duration_s
     finally:
-        simulator.integrate = orig
+        simulator.quarter_car_kernel = orig
     print(f"  baseline: plant interpreted : {interp:7.1f} s (2 s slice x {sc.duration_s / 2:g})"
           f"   compiled is {interp / plant_best:.0f}x faster")
     with tempfile.TemporaryDirectory() as tmp:

@@ -14,7 +14,8 @@ from tirevs import model
 from tirevs.config import ServiceConfig
 from tirevs.j1939.codec import Codec
 from tirevs.sim.background import BackgroundContext, BackgroundMessage
-from tirevs.sim.scenario import NoiseModel, Scenario
+from tirevs.sim.plant import noise_sigma
+from tirevs.sim.scenario import Scenario
 
 #: the wheel positions of HRW (the first four) and EBC2 (all six), as record fields
 POSITIONS: Final = (
@@ -90,9 +91,8 @@ class InputEncoders:
 
     def _noisy(self, x: float, z: float) -> float:
         """``x`` measured with the scenario's noise and the standard normal draw ``z``."""
-        if self._noise_model == NoiseModel.RELATIVE_STD:
-            return x + self._noise_level * abs(x) * z
-        return x + math.sqrt(self._noise_level * abs(x)) * z
+        # the kernels' own noise law, interpreted: plain Python arithmetic, frame by frame
+        return x + noise_sigma.py_func(x, self._noise_model, self._noise_level) * z
 
     def _wheel_speeds(self, row: PlantRow, z: np.ndarray, off: int, positions: Sequence[str]
                       ) -> dict[str, float]:

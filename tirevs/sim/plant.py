@@ -11,16 +11,91 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Final
+from typing import Final, NamedTuple
 
 import numpy as np
 from numba import njit
 
 from tirevs import model
 from tirevs.model import FASTMATH, ModelParams
-from tirevs.sim.scenario import PressureEvent
+from tirevs.sim.scenario import Controller, NoiseModel, PressureEvent
 
 _RK4_LIMIT: Final = 2.785  # RK4's stability interval on the negative real axis
+
+
+class Gains(NamedTuple):
+    """The speed controller of section IV: PID gains and the torque limit of its anti-windup."""
+
+    kp_nm_per_mps: float
+    ki_nm_per_m: float
+    kd_nms2_per_m: float
+    torque_limit_nm: float
+
+    @classmethod
+    def of(cls, c: Controller) -> Gains:
+        return cls(c.kp_nm_per_mps, c.ki_nm_per_m, c.kd_nms2_per_m, c.torque_limit_nm)
+
+
+class Start(NamedTuple):
+    """The quarter car at t = 0 (the reference of the ideal-gas law (6) too)."""
+
+    v_mps: float
+    omega_radps: float
+    temperature_degc: float
+    pressure_bar: float
+
+
+class Sampling(NamedTuple):
+    """How :func:`quarter_car_kernel` samples: every how many steps, the noise (a NoiseModel
+    code, its level, the torque's relative level), the quantisation steps (0: none), and
+    whether the controller reads the sampled speed instead of the true one."""
+
+    every: int
+    noise_model: int
+    noise_level: float
+    torque_level: float
+    quantise_v_mps: float
+    quantise_omega_radps: float
+    quantise_torque_nm: float
+    measured_feedback: bool
+
+
+class Truck(NamedTuple):
+    """What :func:`truck_kernel` holds constant over a drive."""
+
+    step_s: float
+    ambient_degc: float
+    t0_degc: float  # temperature and pressure at t = 0: the reference of the ideal-gas law (6)
+    p0_bar: float
+    noise_model: int  # a NoiseModel code
+    noise_level: float
+    measured_feedback: bool  # the controller reads CCVS1's noisy speed, else the true one
+    driven: np.ndarray  # per wheel: gets the controller's torque, else none
+
+
+class PlantRecord(NamedTuple):
+    """The plant at a chunk's steps: one row per step, one column per wheel."""
+
+    v_mps: np.ndarray
+    torque_nm: np.ndarray  # the controller's (a driven wheel's) torque
+    omega_radps: np.ndarray
+    temperature_degc: np.ndarray
+    pressure_bar: np.ndarray
+
+    @classmethod
+    def empty(cls, rows: int, wheels: int) -> PlantRecord:
+        return cls(np.empty(rows), np.empty(rows), np.empty((rows, wheels)),
+                   np.empty((rows, wheels)), np.empty((rows, wheels)))
+
+
+class ControllerState(NamedTuple):
+    """The vehicle and its speed controller between two chunks of :func:`truck_kernel`."""
+
+    v_mps: float
+    integral_nm: float
+    error_mps: float  # the previous speed error (the derivative term's)
+    v_feedback_mps: float  # the speed the controller reads
+    torque_nm: float
 
 
 def event_rows(events: Sequence[PressureEvent]) -> np.ndarray:
@@ -110,20 +185,55 @@ def speed_ref(t: float, pts: np.ndarray, interp: bool) -> float:
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def quarter_car_kernel(prm, x0, t_amb, h, n_steps, every, pts, interp, events, ctrl, noise_v,
-                  noise_w, noise_u, noise_kind, noise_level, torque_level, quant, fb_measured):
-    """Integrate the plant; write truth and measurements every ``every`` steps."""
-    n_out = n_steps // every + 1
-    out = np.empty((11, n_out))
-    v = x0[0]
-    w = x0[1]
-    temp = x0[2]
-    p0 = x0[3]
-    t0_temp = x0[2]
-    kp = ctrl[0]
-    ki = ctrl[1]
-    kd = ctrl[2]
-    ulim = ctrl[3]
+def noise_sigma(x: float, noise_model: int, level: float) -> float:
+    """Standard deviation of the noise on a measured ``x`` (a NoiseModel code)."""
+    if noise_model == NoiseModel.RELATIVE_STD:
+        return level * abs(x)
+    return math.sqrt(level * abs(x))
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def quantised(x: float, step: float) -> float:
+    """``x`` rounded to a multiple of ``step`` (none if ``step`` is 0)."""
+    if step > 0.0:
+        return step * math.floor(x / step + 0.5)
+    return x
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def speed_control(error: float, prev_error: float, integral: float, g: Gains, h: float):
+    """The PID of section IV at step ``h`` [s]: returns ``(torque, integral)``; the integral
+    holds while the torque is at its limit (anti-windup)."""
+    u = g.kp_nm_per_mps * error + integral + g.kd_nms2_per_m * (error - prev_error) / h
+    if u > g.torque_limit_nm:
+        u = g.torque_limit_nm
+    elif u < -g.torque_limit_nm:
+        u = -g.torque_limit_nm
+    else:
+        integral += g.ki_nm_per_m * error * h
+    return u, integral
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def quarter_car_kernel(prm, x0, t_amb, h, n_steps, pts, interp, events, gains, sampling, noise,
+                       out):
+    """Integrate the plant from ``x0`` (a :class:`Start`) for ``n_steps`` steps ``h`` [s];
+    write truth and measurements every ``sampling.every`` steps into ``out``'s arrays (the
+    columns of :class:`~tirevs.sim.simulator.SimResult`), the noise of sample ``j`` the
+    standard normal draws ``noise[:, j]`` (v, omega, torque)."""
+    every = sampling.every
+    noise_kind = sampling.noise_model
+    noise_level = sampling.noise_level
+    torque_level = sampling.torque_level
+    fb_measured = sampling.measured_feedback
+    noise_v = noise[0]
+    noise_w = noise[1]
+    noise_u = noise[2]
+    v = x0.v_mps
+    w = x0.omega_radps
+    temp = x0.temperature_degc
+    p0 = x0.pressure_bar
+    t0_temp = x0.temperature_degc
     # bumpless start: the integrator holds the torque of the initial steady state
     _, u_ss, _ = model.steady_state(v, temp, p0, prm)
     integ = u_ss
@@ -137,43 +247,27 @@ def quarter_car_kernel(prm, x0, t_amb, h, n_steps, every, pts, interp, events, c
         p = model.ideal_gas_pressure(temp, t0_temp, p0) * m
         # controller at the plant rate
         err = speed_ref(t, pts, interp) - v_fb
-        u = kp * err + integ + kd * (err - prev_err) / h
-        if u > ulim:
-            u = ulim
-        elif u < -ulim:
-            u = -ulim
-        else:
-            integ += ki * err * h
+        u, integ = speed_control(err, prev_err, integ, gains, h)
         prev_err = err
         if i % every == 0:
             j = k_out
             radius = model.effective_radius(p, v, prm)
-            out[0, j] = t
-            out[1, j] = v
-            out[2, j] = w
-            out[3, j] = temp
-            out[4, j] = p
-            out[5, j] = radius
-            out[6, j] = model.crr(temp, p, v, prm)
-            out[7, j] = u
-            if noise_kind == 0:
-                sv = noise_level * abs(v)
-                sw = noise_level * abs(w)
-            else:
-                sv = math.sqrt(noise_level * abs(v))
-                sw = math.sqrt(noise_level * abs(w))
-            vm = v + sv * noise_v[j]
-            wm = w + sw * noise_w[j]
-            um = u + torque_level * abs(u) * noise_u[j]
-            if quant[0] > 0.0:
-                vm = quant[0] * math.floor(vm / quant[0] + 0.5)
-            if quant[1] > 0.0:
-                wm = quant[1] * math.floor(wm / quant[1] + 0.5)
-            if quant[2] > 0.0:
-                um = quant[2] * math.floor(um / quant[2] + 0.5)
-            out[8, j] = vm
-            out[9, j] = wm
-            out[10, j] = um
+            out.t[j] = t
+            out.v[j] = v
+            out.omega[j] = w
+            out.temperature[j] = temp
+            out.pressure[j] = p
+            out.radius[j] = radius
+            out.crr[j] = model.crr(temp, p, v, prm)
+            out.torque[j] = u
+            vm = quantised(v + noise_sigma(v, noise_kind, noise_level) * noise_v[j],
+                           sampling.quantise_v_mps)
+            wm = quantised(w + noise_sigma(w, noise_kind, noise_level) * noise_w[j],
+                           sampling.quantise_omega_radps)
+            um = quantised(u + torque_level * abs(u) * noise_u[j], sampling.quantise_torque_nm)
+            out.v_meas[j] = vm
+            out.omega_meas[j] = wm
+            out.torque_meas[j] = um
             k_out += 1
             if fb_measured:
                 v_fb = vm
@@ -197,7 +291,6 @@ def quarter_car_kernel(prm, x0, t_amb, h, n_steps, every, pts, interp, events, c
         v += h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
         w += h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
         temp += h / 6.0 * (c1 + 2.0 * c2 + 2.0 * c3 + c4)
-    return out[:, :k_out]
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
@@ -217,44 +310,37 @@ def _stage(f, v, dv, omega, db, temp, dc, m, uk, t_amb, t0_temp, p0, prm, b_out,
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def truck_kernel(prm, state, omega, temp, driven, events, consts, pts, interp, ctrl, j0, n,
-                  fb_steps, fb_z, rec):
+def truck_kernel(prm, truck, state, omega, temp, events, pts, interp, gains, j0, n, fb_steps,
+                 fb_z, rec):
     """Integrate ``n`` steps from step ``j0``; ``rec[i]`` gets the state at step ``j0 + i``.
 
-    ``state`` = [v, integrator, previous error, speed fed back, torque] and the wheels'
-    ``omega`` and ``temp`` are updated in place; ``rec[i]`` = [v, u, omega_k..., T_k...,
-    P_k...]. The controller and the RK4 stages are those of :func:`quarter_car_kernel`
-    with the vehicle acceleration averaged over the wheels, ``n M dv/dt = sum_i (...)``.
+    ``truck`` is a :class:`Truck`, ``state`` the :class:`ControllerState` at step ``j0``
+    (the state after the steps is returned); the wheels' ``omega`` and ``temp`` are updated
+    in place; row ``i`` of ``rec`` (a :class:`PlantRecord`) gets step ``j0 + i``. The
+    controller and the RK4 stages are those of :func:`quarter_car_kernel` with the vehicle
+    acceleration averaged over the wheels, ``n M dv/dt = sum_i (...)``. With measured
+    feedback, the controller reads ``v + sigma(v) * fb_z[m]`` from chunk step ``fb_steps[m]``
+    on (CCVS1's frames).
     """
     nw = omega.shape[0]
-    h = consts[0]
-    t_amb = consts[1]
-    t0_temp = consts[2]
-    p0 = consts[3]
-    noise_kind = consts[4]
-    noise_level = consts[5]
-    fb_measured = consts[6] > 0.5
-    kp = ctrl[0]
-    ki = ctrl[1]
-    kd = ctrl[2]
-    ulim = ctrl[3]
-    v = state[0]
-    integ = state[1]
-    prev_err = state[2]
-    v_fb = state[3]
-    u = state[4]
+    h = truck.step_s
+    t_amb = truck.ambient_degc
+    t0_temp = truck.t0_degc
+    p0 = truck.p0_bar
+    v = state.v_mps
+    integ = state.integral_nm
+    prev_err = state.error_mps
+    v_fb = state.v_feedback_mps
+    u = state.torque_nm
     p = np.empty(nw)
     uk = np.empty(nw)
     m_mid = np.empty(nw)
     m_end = np.empty(nw)
-    b1 = np.empty(nw)
-    c1 = np.empty(nw)
-    b2 = np.empty(nw)
-    c2 = np.empty(nw)
-    b3 = np.empty(nw)
-    c3 = np.empty(nw)
-    b4 = np.empty(nw)
-    c4 = np.empty(nw)
+    # the four RK4 stages' slopes of each wheel's omega (b) and temperature (c)
+    b = np.empty((4, nw))
+    c = np.empty((4, nw))
+    b1, b2, b3, b4 = b[0], b[1], b[2], b[3]
+    c1, c2, c3, c4 = c[0], c[1], c[2], c[3]
     k_fb = 0
     for i in range(n):
         t = (j0 + i) * h
@@ -262,29 +348,19 @@ def truck_kernel(prm, state, omega, temp, driven, events, consts, pts, interp, c
             p[k] = model.ideal_gas_pressure(temp[k], t0_temp, p0) * air_fraction(t, events[k],
                                                                                   p0)
         err = speed_ref(t, pts, interp) - v_fb
-        u = kp * err + integ + kd * (err - prev_err) / h
-        if u > ulim:
-            u = ulim
-        elif u < -ulim:
-            u = -ulim
-        else:
-            integ += ki * err * h
+        u, integ = speed_control(err, prev_err, integ, gains, h)
         prev_err = err
-        rec[i, 0] = v
-        rec[i, 1] = u
+        rec.v_mps[i] = v
+        rec.torque_nm[i] = u
         for k in range(nw):
-            rec[i, 2 + k] = omega[k]
-            rec[i, 2 + nw + k] = temp[k]
-            rec[i, 2 + 2 * nw + k] = p[k]
-            uk[k] = u if driven[k] else 0.0
-        if fb_measured:
+            rec.omega_radps[i, k] = omega[k]
+            rec.temperature_degc[i, k] = temp[k]
+            rec.pressure_bar[i, k] = p[k]
+            uk[k] = u if truck.driven[k] else 0.0
+        if truck.measured_feedback:
             # the controller reads CCVS1: a new noisy speed at each of its frames
             if k_fb < fb_steps.shape[0] and fb_steps[k_fb] == i:
-                if noise_kind == 0:
-                    sv = noise_level * abs(v)
-                else:
-                    sv = math.sqrt(noise_level * abs(v))
-                v_fb = v + sv * fb_z[k_fb]
+                v_fb = v + noise_sigma(v, truck.noise_model, truck.noise_level) * fb_z[k_fb]
                 k_fb += 1
         else:
             v_fb = v
@@ -307,10 +383,6 @@ def truck_kernel(prm, state, omega, temp, driven, events, consts, pts, interp, c
         for k in range(nw):
             omega[k] += h / 6.0 * (b1[k] + 2.0 * b2[k] + 2.0 * b3[k] + b4[k])
             temp[k] += h / 6.0 * (c1[k] + 2.0 * c2[k] + 2.0 * c3[k] + c4[k])
-    state[0] = v
-    state[1] = integ
-    state[2] = prev_err
-    state[3] = v_fb
-    state[4] = u
+    return ControllerState(v, integ, prev_err, v_fb, u)
 
 

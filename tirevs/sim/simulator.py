@@ -5,6 +5,8 @@ measurements at every sampling instant, for ``tirevs reproduce`` and ``tirevs ob
 
 from __future__ import annotations
 
+import collections
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
@@ -12,7 +14,7 @@ from typing import Iterator
 import numpy as np
 
 from tirevs.datatypes import Sample
-from tirevs.sim.plant import event_rows, quarter_car_kernel
+from tirevs.sim.plant import Gains, Sampling, Start, event_rows, quarter_car_kernel
 from tirevs.sim.scenario import Scenario
 
 
@@ -48,29 +50,35 @@ class SimResult:
         return getattr(self, name)
 
 
+_Columns = collections.namedtuple(
+    "_Columns", [f.name for f in dataclasses.fields(SimResult) if f.name != "scenario"])
+"""SimResult's arrays, as the kernel fills them."""
+
+
 def simulate(scenario: Scenario, base_dir: Path | None = None) -> SimResult:
     """Run the plant of ``scenario`` on one wheel; return truth and measurements.
 
     The noise is drawn from a seeded PCG64 generator, so a scenario gives the same result
     every time. With measured feedback the controller reads the sampled speed measurement.
     """
-    prm = scenario.plant_params().to_array()
     ini = scenario.initial
-    x0 = np.array([ini.v_mps, ini.omega_radps, ini.temperature_degc, ini.pressure_bar])
     h = scenario.step_s
     n_steps = int(round(scenario.duration_s / h))
     every = int(round(scenario.measurement.period_s / h))
     n_out = n_steps // every + 1
     rng = np.random.Generator(np.random.PCG64(scenario.noise.seed))
     noise = rng.standard_normal((3, n_out))
-    pts = scenario.speed_points(base_dir)
     c = scenario.controller
-    ctrl = np.array([c.kp_nm_per_mps, c.ki_nm_per_m, c.kd_nms2_per_m, c.torque_limit_nm])
     mm = scenario.measurement
-    quant = np.array([mm.quantise_v_mps, mm.quantise_omega_radps, mm.quantise_torque_nm])
     nz = scenario.noise
-    out = quarter_car_kernel(prm, x0, scenario.ambient_temperature_degc, h, n_steps, every, pts,
-                             scenario.speed.kind == "table", event_rows(scenario.pressure_events),
-                             ctrl, noise[0], noise[1], noise[2], int(nz.code()), nz.level,
-                             nz.torque_level, quant, c.feedback == "measured")
+    sampling = Sampling(every, int(nz.code()), nz.level, nz.torque_level, mm.quantise_v_mps,
+                        mm.quantise_omega_radps, mm.quantise_torque_nm, c.feedback == "measured")
+    out = _Columns(*(np.empty(n_out) for _ in _Columns._fields))
+    quarter_car_kernel(scenario.plant_params().to_array(),
+                             Start(ini.v_mps, ini.omega_radps, ini.temperature_degc,
+                                   ini.pressure_bar),
+                             scenario.ambient_temperature_degc, h, n_steps,
+                             scenario.speed_points(base_dir), scenario.speed.kind == "table",
+                             event_rows(scenario.pressure_events), Gains.of(c), sampling, noise,
+                             out)
     return SimResult(scenario, *out)

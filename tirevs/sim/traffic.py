@@ -26,7 +26,16 @@ from tirevs.j1939.codec import Codec
 from tirevs.j1939.ids import INPUT_PGNS
 from tirevs.sim.background import BACKGROUND
 from tirevs.sim.encoders import Encoder, InputEncoders, PlantRow
-from tirevs.sim.plant import event_array, max_stable_step_s, speed_ref, truck_kernel
+from tirevs.sim.plant import (
+    ControllerState,
+    Gains,
+    PlantRecord,
+    Truck,
+    event_array,
+    max_stable_step_s,
+    speed_ref,
+    truck_kernel,
+)
 from tirevs.sim.scenario import PressureEvent, Scenario
 from tirevs.sim.sender import Frame
 from tirevs.sim.truth import TruthRow, write_truth_csv
@@ -167,13 +176,13 @@ class BusSimulator:
         self._pts = np.ascontiguousarray(scenario.speed_points(base), dtype=float)
         self._interp = scenario.speed.kind == "table"
         c = scenario.controller
-        self._ctrl = np.array([c.kp_nm_per_mps, c.ki_nm_per_m, c.kd_nms2_per_m, c.torque_limit_nm])
+        self._gains = Gains.of(c)
         nz = scenario.noise
         ini = scenario.initial
         self._measured_feedback = c.feedback == "measured"
-        self._consts = np.array([self.step_s, scenario.ambient_temperature_degc,
-                                 ini.temperature_degc, ini.pressure_bar, int(nz.code()),
-                                 nz.level, 1.0 if self._measured_feedback else 0.0])
+        self._truck = Truck(self.step_s, scenario.ambient_temperature_degc,
+                            ini.temperature_degc, ini.pressure_bar, int(nz.code()), nz.level,
+                            self._measured_feedback, self._driven)
         self._check_step()
         cycle = self.codec.input_cycle_time_s
         self._periods = {name: cycle.get(pgn, _DEFAULT_PERIOD_S[name])
@@ -292,9 +301,8 @@ class BusSimulator:
             offset += s.n_noise
         return np.array(steps, dtype=np.int64), np.array(draws, dtype=float)
 
-    def _initial_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The kernel's ``state`` (v, integrator, previous error, speed fed back, torque) and
-        the wheels' omega and temperature at t = 0."""
+    def _initial_state(self) -> tuple[ControllerState, np.ndarray, np.ndarray]:
+        """The controller's state and the wheels' omega and temperature at t = 0."""
         ini = self.scenario.initial
         nw = len(self.wheels)
         # bumpless start: the integrator holds the torque of the initial steady state, shared
@@ -303,7 +311,7 @@ class BusSimulator:
                                         self._prm)
         u_ss *= nw / int(self._driven.sum())
         ref0 = speed_ref(0.0, self._pts, self._interp)
-        state = np.array([ini.v_mps, u_ss, ref0 - ini.v_mps, ini.v_mps, u_ss])
+        state = ControllerState(ini.v_mps, u_ss, ref0 - ini.v_mps, ini.v_mps, u_ss)
         return state, np.full(nw, ini.omega_radps), np.full(nw, ini.temperature_degc)
 
     def _run(self, encode: bool) -> Iterator[Frame | TruthRow]:
@@ -311,37 +319,35 @@ class BusSimulator:
         rng = np.random.Generator(np.random.PCG64(self.seed))
         schedules = self._schedules()
         nw = len(self.wheels)
-        rec = np.empty((self._chunk, 2 + 3 * nw))
+        rec = PlantRecord.empty(self._chunk, nw)
         for j0 in range(0, self._n_steps, self._chunk):
             n = min(self._chunk, self._n_steps - j0)
             due = self._due(schedules, j0, j0 + n)
             z = rng.standard_normal(sum(d[3].n_noise for d in due))
             fb_steps, fb_z = self._feedback(due, z)
-            truck_kernel(self._prm, state, omega, temp, self._driven, self._events,
-                         self._consts, self._pts, self._interp, self._ctrl, j0, n, fb_steps,
-                         fb_z, rec)
+            state = truck_kernel(self._prm, self._truck, state, omega, temp, self._events,
+                                 self._pts, self._interp, self._gains, j0, n, fb_steps, fb_z,
+                                 rec)
             self._check_finite(state, omega, temp, j0 + n)
             yield from self._chunk_items(rec, j0, n, due, z, encode)
 
-    def _check_finite(self, state: np.ndarray, omega: np.ndarray, temp: np.ndarray,
+    def _check_finite(self, state: ControllerState, omega: np.ndarray, temp: np.ndarray,
                       j_end: int) -> None:
-        if not (math.isfinite(state[0]) and np.isfinite(omega).all()
+        if not (math.isfinite(state.v_mps) and np.isfinite(omega).all()
                 and np.isfinite(temp).all()):
             raise ConfigError(
                 f"scenario {self.scenario.name}: step_s: the integration diverged before "
                 f"t = {j_end * self.step_s:.3f} s; use a smaller step_s"
             )
 
-    def _chunk_items(self, rec: np.ndarray, j0: int, n: int, due: list[_Due], z: np.ndarray,
+    def _chunk_items(self, rec: PlantRecord, j0: int, n: int, due: list[_Due], z: np.ndarray,
                      encode: bool) -> Iterator[Frame | TruthRow]:
         """The truth rows and frames of a chunk: truth rows first at equal times, frames in
-        time order. ``rec`` rows are the kernel's ``[v, u, omega_k..., T_k..., P_k...]``."""
+        time order."""
         h = self.step_s
-        nw = len(self.wheels)
-        v, u = rec[:n, 0].tolist(), rec[:n, 1].tolist()
-        omega = rec[:n, 2:2 + nw].tolist()
-        temp = rec[:n, 2 + nw:2 + 2 * nw].tolist()
-        pressure = rec[:n, 2 + 2 * nw:2 + 3 * nw].tolist()
+        v, u = rec.v_mps[:n].tolist(), rec.torque_nm[:n].tolist()
+        omega, temp = rec.omega_radps[:n].tolist(), rec.temperature_degc[:n].tolist()
+        pressure = rec.pressure_bar[:n].tolist()
         items: list[tuple[float, int, int, _Schedule | None, int, int]] = []
         for i in range((-j0) % self._truth_every, n, self._truth_every):
             items.append(((j0 + i) * h, -1, i, None, 0, 0))
