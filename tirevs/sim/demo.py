@@ -34,8 +34,9 @@ from tirevs.j1939.ids import (
     PGN_TIREVS_EST,
     pgn_of,
 )
-from tirevs.sim.bussim import BusSimulator, TruthRow
-from tirevs.sim.simulator import Scenario
+from tirevs.sim.scenario import Scenario
+from tirevs.sim.traffic import BusSimulator
+from tirevs.sim.truth import TruthRow
 
 LEVEL_NAMES = {NO_WARNING: "ok", UNDER: "UNDER-INFLATED", EXTREME_UNDER: "EXTREME",
                NOT_AVAILABLE: "n/a"}
