@@ -17,7 +17,7 @@ from typing import Any, Final, Mapping
 
 import numpy as np
 
-from tirevs.config import CONFIG_DIR, load_dataclass, load_model_params, read_yaml
+from tirevs.config import CONFIG_DIR, load_dataclass, load_model_params, read_yaml_mapping
 from tirevs.errors import ConfigError
 from tirevs.model import ModelParams
 
@@ -226,12 +226,7 @@ class Scenario:
 def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Scenario:
     """Read a scenario YAML file (see ``configs/scenarios/``)."""
     path = Path(path)
-    data = read_yaml(path) or {}
-    if not isinstance(data, Mapping):
-        raise ConfigError(f"{path}: expected a mapping")
-    data = dict(data)
-    if overrides:
-        data.update(overrides)
+    data = read_yaml_mapping(path, overrides)
     if data.get("truck"):
         truck = Path(data["truck"])
         if not truck.is_absolute():
