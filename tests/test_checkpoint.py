@@ -125,8 +125,8 @@ def test_engine_resumes_the_slow_states(paper_scenario):
     for eng in (resumed, fresh):
         for t, arb, data in frames[:20]:
             eng.on_frame(arb, data, t)
-    x_res = resumed._wheels[0].est.state
-    x_new = fresh._wheels[0].est.state
+    x_res = resumed.wheels.wheels[0].est.state
+    x_new = fresh.wheels.wheels[0].est.state
     assert abs(x_res[2] - 60.0) < 1.0 and abs(x_new[2] - 25.0) < 1.0
-    assert resumed._wheels[0].monitor.level == 3  # the warning survives the restart
+    assert resumed.wheels.wheels[0].monitor.level == 3  # the warning survives the restart
     assert resumed.fingerprint == fresh.fingerprint

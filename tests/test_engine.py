@@ -158,7 +158,7 @@ def test_clock_steps_and_gaps_restart_from_the_slow_states(paper_scenario, confi
     eng = Engine(config)
     half = len(frames) // 2
     out = _replay(eng, frames[:half])
-    x_before = eng._wheels[0].est.state
+    x_before = eng.wheels.wheels[0].est.state
     # the sender's clock steps back by 100 s, later jumps ahead by an hour
     back = [(t - 100.0, a, d) for t, a, d in frames[half:]]
     out += _replay(eng, back[:len(back) // 2])
@@ -167,7 +167,7 @@ def test_clock_steps_and_gaps_restart_from_the_slow_states(paper_scenario, confi
     out += _replay(eng, ahead)
     assert __import__("time").perf_counter() - t0 < 5.0  # no hour-long integration
     assert eng.stats.time_jumps == 2 and eng.stats.resets == 0
-    x_after = eng._wheels[0].est.state
+    x_after = eng.wheels.wheels[0].est.state
     assert abs(x_after[2] - x_before[2]) < 2.0  # temperature carried over, not re-learnt
     est = [f for f in out if f.kind == "estimate"]
     assert est[-1].t_s > 3500.0 and est[-1].data[1:3] != b"\xff\xff"
@@ -342,6 +342,6 @@ def test_batches_equal_frame_by_frame(paper_scenario, config, seed):
     assert [(f.t_s, f.arbitration_id, f.data) for f in out_many] == \
         [(f.t_s, f.arbitration_id, f.data) for f in out_one]
     assert many.stats.as_dict() == one.stats.as_dict()
-    np.testing.assert_array_equal(many._states, one._states)
+    np.testing.assert_array_equal(many.wheels.bank.states, one.wheels.bank.states)
     st = one.stats
     assert st.resets > 0 and st.time_jumps > 0 and st.rejected["FOREIGN_SOURCE"] > 0

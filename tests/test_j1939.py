@@ -99,7 +99,7 @@ def test_rate_limit_bounds_what_is_sent():
     sent = [f for f in out if f.kind != "claim"]
     span = out[-1].t_s - out[0].t_s
     # a token bucket: at most burst + rate * time
-    assert len(sent) <= eng._bucket.burst + 5.0 * span + 1
+    assert len(sent) <= eng.publisher.bucket.burst + 5.0 * span + 1
     assert eng.stats.rate_limited > 0
     b = TokenBucket(10.0, 2)
     assert [b.take(0.0) for _ in range(3)] == [True, True, False]

@@ -143,3 +143,35 @@ def read_checkpoint(path: str | Path, *, fp: str, now_wall_s: float,
         raise CheckpointError(f"{path}: corrupt checkpoint ({type(exc).__name__}: {exc}); "
                               "ignored") from None
     return wheels
+
+
+def capture(wheels: Sequence[Any]) -> list[WheelCheckpoint]:
+    """The slow states of the wheels (:class:`tirevs.engine.wheels.Wheel`) whose estimator
+    is running and sane."""
+    out = []
+    for wh in wheels:
+        if not wh.started:
+            continue
+        x = wh.est.state
+        if not (math.isfinite(x[2]) and math.isfinite(x[3])):
+            continue
+        sd_t, sd_p = wh.est.temperature_sd_degc(), wh.est.pressure_sd_bar()
+        out.append(WheelCheckpoint(wh.cfg.location, float(x[2]), float(x[3]),
+                                   sd_t if math.isfinite(sd_t) else 0.0,
+                                   sd_p if math.isfinite(sd_p) else 0.0,
+                                   wh.monitor.level))
+    return out
+
+
+def seed(wheels: Sequence[Any], checkpoints: Sequence[WheelCheckpoint]) -> int:
+    """Seed the next start of each wheel from its checkpoint (and restore its warning
+    level); returns how many matched."""
+    by_loc = {ck.location: ck for ck in checkpoints}
+    n = 0
+    for wh in wheels:
+        ck = by_loc.get(wh.cfg.location)
+        if ck is not None:
+            wh.resume = ck
+            wh.monitor.restore_level(ck.warning)
+            n += 1
+    return n

@@ -1,323 +1,396 @@
-"""The compiled per-frame path of :class:`tirevs.engine.engine.Engine`: admission checks, decoding
-of the input PGNs straight from the payload, routing to the wheels and the estimator steps,
-for a run of frames in one call.
+"""The compiled per-frame path of :class:`tirevs.engine.engine.Engine`: admission checks,
+decoding of the input PGNs straight from the payload, routing to the wheels and the
+estimator steps, for a run of frames in one call.
 
-The engine keeps its whole per-frame state in the arrays this module defines (the layout
-constants below), so that the daemon (one frame per call) and a replay (thousands per
-call) run the same code, and the rare cases the kernel does not handle (a frame that is not
-an ordinary data frame, the first start of a wheel, a clock that stepped, a divergence)
-return to the engine's Python at the frame concerned, with the state as it was.
-
-The functions are compiled once and cached on disk (``cache=True``); the estimator is chosen
-by a number (:data:`KIND_EKF`, :data:`KIND_SMO`) rather than passed as a function, which
-numba could not cache.
+The whole per-frame state lives in the record arrays of :class:`KernelState`, laid out by
+the dtypes below (the one layout spec: the engine reads and writes the same fields by
+name), so that the daemon (one frame per call) and a replay (thousands per call) run the
+same code. The rare cases the kernel does not handle return to the engine's Python at the
+frame concerned, with the state as it was (see :class:`Stop`).
+docs/architecture-engine.md has the design notes.
 """
 
 from __future__ import annotations
 
+import enum
 import math
+from collections import namedtuple
 
 import numpy as np
 from numba import njit
 
-from tirevs.estimators.base import P_BOUNDS_BAR, S_X, T_BOUNDS_DEGC
+from tirevs.estimators.base import in_physical_region
 from tirevs.estimators.ekf import ekf_step
 from tirevs.estimators.smo import smo_step
 from tirevs.model import FASTMATH
 
-#: estimator kinds (their compiled step functions)
-KIND_EKF, KIND_SMO = 0, 1
-KIND_OF_STEP = {ekf_step: KIND_EKF, smo_step: KIND_SMO}
 
-# clock and signal state (float64 array ``clk``)
-C_LAST_T = 0      #: newest bus time accepted
-C_OUT_T = 1       #: time stamp of the outlier held (see Engine._admit)
-C_OUT_LAST = 2    #: bus time when it came
-C_HAS_OUT = 3     #: 1.0 while an outlier is held
-C_V = 4           #: vehicle speed [m/s] and its time
-C_T_V = 5
-C_PCT = 6         #: engine percent torque and its time
-C_T_PCT = 7
-C_GEAR = 8        #: gear ratio and its time
-C_T_GEAR = 9
-C_K_TORQUE = 10   #: wheel torque per percent and unit of gear ratio [N m]
-C_WAITING = 11    #: wheels waiting to start (the kernel leaves those frames to Python)
-C_TOL_BACK = 12   #: TIME_BACK_TOLERANCE_S
-C_GAP = 13        #: GAP_RESEED_S
-C_AGREE = 14      #: JUMP_AGREE_S
-C_FORGET = 15     #: JUMP_FORGET_S
-C_POLL_BACK = 16  #: POLL_CLOCK_BACK_S
-N_CLK = 17
+class Kind(enum.IntEnum):
+    """The estimator's compiled step (a number: numba cannot cache a function argument)."""
 
-# per input PGN ("slot"): int64 array ``si`` [slot, column]
-I_KEY = 0         #: PGN << 8
-I_ROLE = 1        #: ROLE_*
-I_LEN = 2         #: minimum data length
-I_SENDER = 3      #: identifier of the sender followed (-1: none yet)
-I_PIN = 4         #: source address pinned by the config (-1: none)
-I_NFIELDS = 5     #: raw fields in the field table
-I_AUX = 6         #: EEC1: index of SPN 4154's fraction field (-1: none)
-I_LAST_LEN = 7    #: data length of the last frame used
-I_USED = 8        #: bit f set: the estimators use field f (its not-available values count)
-N_SI = 9
-# float64 array ``sf`` [slot, column]
-F_LAST_T = 0      #: time of the last frame used (-inf: none)
-F_STALE = 1       #: stale time [s]
-F_MIN_INTERVAL = 2  #: sooner than this after the last is a burst [s]
-F_FRAMES = 3      #: presence: frames used, first, last, longest gap and where, stale time
-F_FIRST = 4
-F_LAST = 5
-F_LONGEST = 6
-F_LONGEST_AT = 7
-F_STALE_SUM = 8
-N_SF = 9
-
-ROLE_OTHER, ROLE_WHEELS, ROLE_SPEED, ROLE_TORQUE, ROLE_GEAR, ROLE_PYTHON = range(6)
-
-# counters (int64 array ``cnt``)
-N_FRAMES, N_DECODED, N_NA, N_SAMPLES, N_OUT_OF_ORDER = 0, 1, 2, 3, 4
-N_BAD_TIMESTAMP, N_FOREIGN, N_OUTLIER, N_DUPLICATE, N_BURST, N_SENDER_CHANGES = range(5, 11)
-N_CNT = 11
-#: the counters that are rejections, by the name Engine.stats.rejected uses
-REJECTED = {N_BAD_TIMESTAMP: "BAD_TIMESTAMP", N_FOREIGN: "FOREIGN_SOURCE",
-            N_OUTLIER: "TIME_OUTLIER", N_DUPLICATE: "DUPLICATE", N_BURST: "BURST"}
-
-# what ingest() stopped for
-DONE = 0          #: every frame processed
-PYTHON = 1        #: frame k is for the engine's Python (not processed)
-TIME_JUMP = 2     #: frame k confirms a clock step (not processed)
-DIVERGED = 3      #: frame k-1 made an estimator leave the physical region
-POLL = 4          #: frame k-1 made a poll due
-IDLE = 5          #: before frame k the inputs paused longer than the idle tick
-
-# admission verdicts
-ADMIT, REJECT, JUMP = 0, 1, 2
-
-_P_LO, _P_HI = P_BOUNDS_BAR
-_T_LO, _T_HI = T_BOUNDS_DEGC
+    EKF = 0
+    SMO = 1
 
 
-def new_state(n_slots: int) -> tuple[np.ndarray, ...]:
-    """Fresh ``(clk, si, sf, sp, cnt)`` arrays for ``n_slots`` input PGNs (``sp``: each
-    slot's last payload)."""
-    clk = np.full(N_CLK, np.nan)
-    clk[C_LAST_T] = clk[C_T_V] = clk[C_T_PCT] = clk[C_T_GEAR] = -np.inf
-    clk[C_HAS_OUT] = 0.0
-    si = np.full((n_slots, N_SI), -1, dtype=np.int64)
-    sf = np.zeros((n_slots, N_SF))
-    sf[:, F_LAST_T] = -np.inf
-    sf[:, F_FIRST] = sf[:, F_LAST] = sf[:, F_LONGEST_AT] = np.nan
-    return clk, si, sf, np.zeros(n_slots, dtype=np.uint64), np.zeros(N_CNT, dtype=np.int64)
+KIND_OF_STEP = {ekf_step: Kind.EKF, smo_step: Kind.SMO}
+
+
+class Role(enum.IntEnum):
+    """What an input PGN's frames feed."""
+
+    OTHER = 0    #: nothing (admitted and counted only)
+    WHEELS = 1   #: wheel speeds (HRW): omega of the wheels routed to it
+    SPEED = 2    #: the vehicle speed reference (CCVS1, VDS)
+    TORQUE = 3   #: engine percent torque (EEC1)
+    GEAR = 4     #: gear ratio (ETC2)
+    PYTHON = 5   #: decoded by the codec in the engine's Python (EBC2's relative speeds)
+
+
+class Stop(enum.IntEnum):
+    """Why :func:`ingest` returned (``k`` is the frame index it returned)."""
+
+    DONE = 0       #: every frame processed
+    PYTHON = 1     #: frame k is for the engine's Python (not processed)
+    TIME_JUMP = 2  #: frame k confirms a clock step (not processed)
+    DIVERGED = 3   #: frame k-1 made an estimator leave the physical region
+    POLL = 4       #: frame k-1 made a poll due
+    IDLE = 5       #: before frame k the inputs paused longer than the idle tick
+
+
+DONE, PYTHON, TIME_JUMP, DIVERGED, POLL, IDLE = Stop
+
+
+class Verdict(enum.IntEnum):
+    """The admission checks' verdict on one frame (:func:`admit`)."""
+
+    ADMIT = 0   #: used
+    REJECT = 1  #: dropped (counted)
+    JUMP = 2    #: it confirms a clock step (nothing changed yet)
+
+
+#: the inputs and the bus clock (one record)
+CLOCK = np.dtype([
+    ("last_t", np.float64),        # newest bus time accepted
+    ("outlier_t", np.float64),     # time stamp of the outlier held (see admit)
+    ("outlier_last", np.float64),  # the bus time when it came
+    ("has_outlier", np.bool_),
+    ("v", np.float64),             # vehicle speed [m/s] and its time
+    ("t_v", np.float64),
+    ("torque_pct", np.float64),    # engine percent torque and its time
+    ("t_torque", np.float64),
+    ("gear", np.float64),          # gear ratio and its time (+inf: fixed by the config)
+    ("t_gear", np.float64),
+    ("k_torque", np.float64),      # wheel torque per percent and unit of gear ratio [N m]
+    ("waiting", np.int64),         # wheels waiting to start (their frames go to Python)
+    ("tolerance_back_s", np.float64),  # the engine's constants, see engine.py
+    ("gap_reseed_s", np.float64),
+    ("jump_agree_s", np.float64),
+    ("jump_forget_s", np.float64),
+    ("poll_clock_back_s", np.float64),
+])
+#: one input PGN ("slot"): how it is recognised, the sender followed, its last frame and
+#: its presence record
+SLOT = np.dtype([
+    ("key", np.int64),          # PGN << 8
+    ("role", np.int64),         # Role
+    ("min_length", np.int64),   # minimum data length
+    ("sender", np.int64),       # identifier of the sender followed (-1: none yet)
+    ("pinned", np.int64),       # source address pinned by the config (-1: none)
+    ("n_fields", np.int64),     # raw fields in the field table
+    ("fraction_field", np.int64),  # EEC1: SPN 4154's fraction field (-1: none)
+    ("used_fields", np.int64),  # bit f: the estimators use field f (its n/a values count)
+    ("last_length", np.int64),  # data length of the last frame used
+    ("last_payload", np.uint64),
+    ("last_t", np.float64),     # time of the last frame used (-inf: none)
+    ("stale_s", np.float64),
+    ("min_interval_s", np.float64),  # sooner than this after the last is a burst
+    ("frames", np.float64),     # presence: frames used, first, last, longest gap and
+    ("first", np.float64),      # where it began, total time stale
+    ("last", np.float64),
+    ("longest_gap", np.float64),
+    ("longest_gap_at", np.float64),
+    ("stale_sum", np.float64),
+])
+#: one raw field of a slot's payload: ``value = (payload >> shift & mask) * scale + offset``,
+#: valid up to ``valid_max`` (above: not available or error)
+FIELD = np.dtype([("shift", np.int64), ("mask", np.int64), ("valid_max", np.int64),
+                  ("scale", np.float64), ("offset", np.float64)])
+#: one wheel's route (the slot and field of its wheel speed, the brake controller's radius)
+#: and its last omega
+WHEEL = np.dtype([("slot", np.int64), ("field", np.int64), ("radius_m", np.float64),
+                  ("omega", np.float64), ("t_omega", np.float64)])
+#: the per-frame counters (one record); the rejections are named as Engine.stats counts them
+REJECTED = {"bad_timestamp": "BAD_TIMESTAMP", "foreign": "FOREIGN_SOURCE",
+            "outlier": "TIME_OUTLIER", "duplicate": "DUPLICATE", "burst": "BURST"}
+COUNTS = np.dtype([(name, np.int64) for name in (
+    "frames", "decoded", "na_values", "samples", "out_of_order", "sender_changes",
+    *REJECTED)])
+
+#: the per-frame state
+KernelState = namedtuple("KernelState", "clock slots fields wheels counts")
+#: the wheels' estimators (same kind, truck and gains): a state row per wheel, and the
+#: measurements of the current frame (rows v, omega, u; column = wheel; nan = none)
+Bank = namedtuple("Bank", "states params gains meas active")
+#: a run of frames: time stamps, identifiers, data lengths, little-endian payloads
+Frames = namedtuple("Frames", "t arbitration_id length payload")
+
+
+def new_state(n_slots: int, n_fields: int, n_wheels: int) -> KernelState:
+    """A fresh state: no input heard, no frame used."""
+    clock = np.zeros(1, dtype=CLOCK)
+    c = clock[0]
+    for name in ("outlier_t", "outlier_last", "v", "torque_pct", "gear"):
+        c[name] = np.nan
+    for name in ("last_t", "t_v", "t_torque", "t_gear"):
+        c[name] = -np.inf
+    slots = np.zeros(n_slots, dtype=SLOT)
+    for name in ("sender", "pinned", "fraction_field", "last_length"):
+        slots[name] = -1
+    slots["last_t"] = -np.inf
+    for name in ("first", "last", "longest_gap_at"):
+        slots[name] = np.nan
+    wheels = np.zeros(n_wheels, dtype=WHEEL)
+    wheels["slot"] = wheels["field"] = -1
+    wheels["omega"] = np.nan
+    wheels["t_omega"] = -np.inf
+    return KernelState(clock, slots, np.zeros((n_slots, n_fields), dtype=FIELD), wheels,
+                       np.zeros(1, dtype=COUNTS))
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def step_rows(kind, states, prm, g, t, m, active):
-    """Step the rows with ``active[i]`` that have a measurement in column ``i`` of ``m``
-    (rows v, omega, u; nan = none); clear ``active[i]`` where the state left the physical
-    region. Returns ``(stepped, diverged)``."""
+def step_rows(kind, bank, t):
+    """Step the wheels with ``bank.active[i]`` that have a measurement in column ``i`` of
+    ``bank.meas``; clear ``active[i]`` where the state left the physical region. Returns
+    ``(stepped, diverged)``."""
     bad = 0
     n = 0
-    for i in range(states.shape[0]):
+    m = bank.meas
+    for i in range(bank.states.shape[0]):
         v = m[0, i]
         w = m[1, i]
         u = m[2, i]
-        if not active[i] or (math.isnan(v) and math.isnan(w) and math.isnan(u)):
+        if not bank.active[i] or (math.isnan(v) and math.isnan(w) and math.isnan(u)):
             continue
         n += 1
-        s = states[i]
-        if kind == KIND_EKF:
-            ekf_step(s, prm, g, t, v, w, u)
+        s = bank.states[i]
+        if kind == Kind.EKF:
+            ekf_step(s, bank.params, bank.gains, t, v, w, u)
         else:
-            smo_step(s, prm, g, t, v, w, u)
-        p = s[S_X + 3]
-        temp = s[S_X + 2]
-        vv = s[S_X]
-        if not (_P_LO < p < _P_HI and _T_LO < temp < _T_HI and -1e3 < vv < 1e3):
-            active[i] = False
+            smo_step(s, bank.params, bank.gains, t, v, w, u)
+        if not in_physical_region(s):
+            bank.active[i] = False
             bad += 1
     return n, bad
 
 
 @njit(cache=True)
-def admit(clk, si, sf, sp, cnt, slot, arb, t, payload, length):
+def _follows_sender(clock, slot, counts, arb, t):
+    """The sender check of :func:`admit`: 1 if ``arb`` is the sender followed (or may be),
+    2 if it takes over from a silent one, 0 if it is foreign (counted)."""
+    sender = slot.sender
+    if sender == arb:
+        return 1
+    sa = arb & 0xFF
+    if slot.pinned >= 0 and slot.pinned != sa:
+        counts.foreign += 1
+        return 0
+    if sender >= 0 and sender & 0xFF != sa:
+        if slot.last_t - clock.tolerance_back_s <= t < slot.last_t + slot.stale_s:
+            counts.foreign += 1  # the usual sender is live
+            return 0
+        return 2
+    return 1  # the first sender heard, or the same one with another priority
+
+
+@njit(cache=True)
+def _record_presence(slot, t):
+    """A used frame's place in its slot's presence record."""
+    n = slot.frames
+    if n > 0.0:
+        gap = t - slot.last
+        if gap > slot.longest_gap:
+            slot.longest_gap = gap
+            slot.longest_gap_at = slot.last
+        if gap > slot.stale_s:
+            slot.stale_sum += gap - slot.stale_s
+    else:
+        slot.first = t
+    slot.frames = n + 1.0
+    slot.last = t
+
+
+@njit(cache=True)
+def admit(state, k_slot, arb, t, payload, length):
     """The admission checks of one decoded input frame (see ``Engine._admit``): ADMIT (its
-    slot's last-frame and presence records updated, ``decoded`` counted), REJECT (counted)
-    or JUMP (it confirms a clock step: nothing changed; the engine restarts the estimators
-    and admits it again). ``sp`` holds each slot's last payload (for duplicates)."""
+    slot's last frame and presence updated, ``decoded`` counted), REJECT (counted) or JUMP
+    (it confirms a clock step: nothing changed; the engine restarts the estimators and
+    admits it again)."""
+    clock = state.clock[0]
+    counts = state.counts[0]
+    slot = state.slots[k_slot]
     if not t - t == 0.0:  # nan or infinite
-        cnt[N_BAD_TIMESTAMP] += 1
-        return REJECT
-    sender = si[slot, I_SENDER]
-    change = False
-    if sender != arb:
-        sa = arb & 0xFF
-        pin = si[slot, I_PIN]
-        if pin >= 0 and pin != sa:
-            cnt[N_FOREIGN] += 1
-            return REJECT
-        if sender >= 0 and sender & 0xFF != sa:
-            last_rx = sf[slot, F_LAST_T]
-            if last_rx - clk[C_TOL_BACK] <= t < last_rx + sf[slot, F_STALE]:
-                cnt[N_FOREIGN] += 1  # the usual sender is live
-                return REJECT
-            change = True
-        # else the first sender heard, or the same one with another priority
-    last = clk[C_LAST_T]
-    if (t > last + clk[C_GAP] and last > -np.inf) or t < last - clk[C_TOL_BACK]:
-        if clk[C_HAS_OUT] != 0.0 and abs(t - clk[C_OUT_T]) <= clk[C_AGREE]:
-            return JUMP
-        clk[C_OUT_T] = t
-        clk[C_OUT_LAST] = last
-        clk[C_HAS_OUT] = 1.0
-        cnt[N_OUTLIER] += 1
-        return REJECT
-    d = t - sf[slot, F_LAST_T]
-    if 0.0 <= d < sf[slot, F_MIN_INTERVAL]:
-        if d < 1e-3 and payload == sp[slot] and length == si[slot, I_LAST_LEN]:
-            cnt[N_DUPLICATE] += 1
+        counts.bad_timestamp += 1
+        return Verdict.REJECT
+    sender = _follows_sender(clock, slot, counts, arb, t)
+    if sender == 0:
+        return Verdict.REJECT
+    last = clock.last_t
+    if (t > last + clock.gap_reseed_s and last > -np.inf) or t < last - clock.tolerance_back_s:
+        if clock.has_outlier and abs(t - clock.outlier_t) <= clock.jump_agree_s:
+            return Verdict.JUMP
+        clock.outlier_t = t
+        clock.outlier_last = last
+        clock.has_outlier = True
+        counts.outlier += 1
+        return Verdict.REJECT
+    d = t - slot.last_t
+    if 0.0 <= d < slot.min_interval_s:
+        if d < 1e-3 and payload == slot.last_payload and length == slot.last_length:
+            counts.duplicate += 1
         else:
-            cnt[N_BURST] += 1
-        return REJECT
+            counts.burst += 1
+        return Verdict.REJECT
     # used: the clock, the sender, the last frame and the presence move on
     if t < last:
-        cnt[N_OUT_OF_ORDER] += 1
+        counts.out_of_order += 1
     else:
-        clk[C_LAST_T] = t
-        if clk[C_HAS_OUT] != 0.0 and t > clk[C_OUT_LAST] + clk[C_FORGET]:
-            clk[C_HAS_OUT] = 0.0
-    if change:
-        cnt[N_SENDER_CHANGES] += 1
-    si[slot, I_SENDER] = arb
-    sf[slot, F_LAST_T] = t
-    sp[slot] = payload
-    si[slot, I_LAST_LEN] = length
-    cnt[N_DECODED] += 1
-    n = sf[slot, F_FRAMES]
-    if n > 0.0:
-        gap = t - sf[slot, F_LAST]
-        if gap > sf[slot, F_LONGEST]:
-            sf[slot, F_LONGEST] = gap
-            sf[slot, F_LONGEST_AT] = sf[slot, F_LAST]
-        if gap > sf[slot, F_STALE]:
-            sf[slot, F_STALE_SUM] += gap - sf[slot, F_STALE]
-    else:
-        sf[slot, F_FIRST] = t
-    sf[slot, F_FRAMES] = n + 1.0
-    sf[slot, F_LAST] = t
-    return ADMIT
+        clock.last_t = t
+        if clock.has_outlier and t > clock.outlier_last + clock.jump_forget_s:
+            clock.has_outlier = False
+    if sender == 2:
+        counts.sender_changes += 1
+    slot.sender = arb
+    slot.last_t = t
+    slot.last_payload = payload
+    slot.last_length = length
+    counts.decoded += 1
+    _record_presence(slot, t)
+    return Verdict.ADMIT
 
 
 @njit(cache=True)
-def _raw(payload, fi, slot, f):
-    """Raw value of field ``f`` of a slot's little-endian payload, and whether it is valid
-    (False above the valid range: not available or error)."""
-    raw = np.int64(payload >> np.uint64(fi[slot, f, 0])) & fi[slot, f, 1]
-    return raw, raw <= fi[slot, f, 2]
+def raw_field(payload, field):
+    """Raw value of a field of a little-endian payload, and whether it is valid (False
+    above the valid range: not available or error)."""
+    raw = np.int64(payload >> np.uint64(field.shift)) & field.mask
+    return raw, raw <= field.valid_max
 
 
 @njit(cache=True)
-def count_na(payload, fi, si, slot):
+def count_na(state, k_slot, payload):
     """How many of the fields the estimators use are not available (or error) in a slot's
     payload (``na_values``)."""
-    used = si[slot, I_USED]
+    slot = state.slots[k_slot]
     n = 0
-    for f in range(si[slot, I_NFIELDS]):
-        if used >> f & 1 and not _raw(payload, fi, slot, f)[1]:
+    for f in range(slot.n_fields):
+        if slot.used_fields >> f & 1 and not raw_field(payload, state.fields[k_slot, f])[1]:
             n += 1
     return n
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def ingest(kind, states, prm, g, m, active, clk, si, sf, sp, cnt, fi, ff, wr, wf, ws,
-           t_in, arb_in, len_in, pay_in, k0, poll_at, idle_s):
-    """Process the ordinary 29-bit data frames ``k0, k0+1, ...`` of the input arrays (time
-    stamp, identifier, data length, little-endian payload) until one needs the engine's
-    Python or the caller's attention. Returns ``(k, why)``: see DONE, PYTHON, TIME_JUMP,
-    DIVERGED, POLL, IDLE.
-
-    ``fi`` [slot, field, (shift, mask, valid_max)] and ``ff`` [slot, field, (scale,
-    offset)] are the field tables; ``wr`` [wheel, (slot, field)] the wheel-speed routes,
-    ``wf`` [wheel] the brake controller's radius, ``ws`` [wheel, (omega, its time)]. After
-    a frame at ``t`` with ``t >= poll_at`` or ``t < poll_at - POLL_CLOCK_BACK_S`` the call
-    returns POLL (the engine's poll has frames due); before a frame that comes more than
-    ``idle_s`` after the newest time stamp used, IDLE (the daemon would have polled in
-    between)."""
-    n_slots = si.shape[0]
-    n_wheels = states.shape[0]
-    k = k0
-    n = t_in.shape[0]
-    while k < n:
-        t = t_in[k]
-        if k > k0 and t > clk[C_LAST_T] + idle_s:
-            return k, IDLE
-        if clk[C_WAITING] != 0.0:
-            return k, PYTHON
-        arb = np.int64(arb_in[k])
-        key = arb & 0x03FFFF00
-        slot = -1
-        for j in range(n_slots):
-            if si[j, I_KEY] == key:
-                slot = j
-                break
-        length = np.int64(len_in[k])
-        if slot < 0 or si[slot, I_ROLE] == ROLE_PYTHON or length < si[slot, I_LEN]:
-            return k, PYTHON
-        payload = pay_in[k]
-        cnt[N_FRAMES] += 1
-        verdict = admit(clk, si, sf, sp, cnt, slot, arb, t, payload, length)
-        if verdict == JUMP:
-            cnt[N_FRAMES] -= 1  # the engine takes it from here
-            return k, TIME_JUMP
-        k += 1
-        role = -1
-        if verdict == ADMIT:
-            role = si[slot, I_ROLE]
-            cnt[N_NA] += count_na(payload, fi, si, slot)
-        step = False
-        if role == ROLE_WHEELS:
-            m[:, :] = np.nan
-            for i in range(n_wheels):
-                if wr[i, 0] != slot:
-                    continue
-                f = wr[i, 1]
-                raw, ok = _raw(payload, fi, slot, f)
-                if ok:
-                    w = (raw * ff[slot, f, 0] + ff[slot, f, 1]) / wf[i]
-                    ws[i, 0] = w
-                    ws[i, 1] = t
-                    m[1, i] = w
-                    step = True
-        elif role > ROLE_WHEELS:  # a single value: speed, torque or gear
-            raw, ok = _raw(payload, fi, slot, 0)
+def route(state, meas, k_slot, t, payload):
+    """Decode an admitted frame of a slot whose role the kernel knows (not Role.PYTHON) into
+    the inputs and the measurements ``meas`` (rows v, omega, u; nan = none). Returns
+    whether the wheels have a measurement to step with."""
+    clock = state.clock[0]
+    role = state.slots[k_slot].role
+    fields = state.fields[k_slot]
+    step = False
+    if role == Role.WHEELS:
+        meas[:, :] = np.nan
+        for i in range(state.wheels.shape[0]):
+            wheel = state.wheels[i]
+            if wheel.slot != k_slot:
+                continue
+            f = fields[wheel.field]
+            raw, ok = raw_field(payload, f)
             if ok:
-                x = raw * ff[slot, 0, 0] + ff[slot, 0, 1]
-                if role == ROLE_SPEED:
-                    clk[C_V] = x
-                    clk[C_T_V] = t
-                    m[:, :] = np.nan
-                    m[0, :] = x
+                w = (raw * f.scale + f.offset) / wheel.radius_m
+                wheel.omega = w
+                wheel.t_omega = t
+                meas[1, i] = w
+                step = True
+    elif role > Role.WHEELS:  # a single value: speed, torque or gear
+        f = fields[0]
+        raw, ok = raw_field(payload, f)
+        if ok:
+            x = raw * f.scale + f.offset
+            if role == Role.SPEED:
+                clock.v = x
+                clock.t_v = t
+                meas[:, :] = np.nan
+                meas[0, :] = x
+                step = True
+            elif role == Role.TORQUE:
+                k_fraction = state.slots[k_slot].fraction_field
+                if k_fraction >= 0:
+                    fraction = fields[k_fraction]
+                    fr, fr_ok = raw_field(payload, fraction)
+                    if fr_ok:
+                        x += fr * fraction.scale + fraction.offset
+                clock.torque_pct = x
+                clock.t_torque = t
+                u = x * clock.k_torque * clock.gear
+                if u == u:
+                    meas[:, :] = np.nan
+                    meas[2, :] = u
                     step = True
-                elif role == ROLE_TORQUE:
-                    f = si[slot, I_AUX]
-                    if f >= 0:
-                        fr, fr_ok = _raw(payload, fi, slot, f)
-                        if fr_ok:
-                            x += fr * ff[slot, f, 0] + ff[slot, f, 1]
-                    clk[C_PCT] = x
-                    clk[C_T_PCT] = t
-                    u = x * clk[C_K_TORQUE] * clk[C_GEAR]
-                    if u == u:
-                        m[:, :] = np.nan
-                        m[2, :] = u
-                        step = True
-                elif x > 0:  # ROLE_GEAR
-                    clk[C_GEAR] = x
-                    clk[C_T_GEAR] = t
-        if step:
-            stepped, bad = step_rows(kind, states, prm, g, t, m, active)
-            cnt[N_SAMPLES] += stepped
-            if bad:
-                return k, DIVERGED
-        if t >= poll_at or t < poll_at - clk[C_POLL_BACK]:
-            return k, POLL
-    return k, DONE
+            elif x > 0:  # Role.GEAR
+                clock.gear = x
+                clock.t_gear = t
+    return step
+
+
+@njit(cache=True)
+def find_slot(slots, arb):
+    """The slot of an identifier's PGN, or -1."""
+    key = arb & 0x03FFFF00
+    for j in range(slots.shape[0]):
+        if slots[j].key == key:
+            return j
+    return -1
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def ingest(kind, bank, state, frames, k0, poll_at, idle_s):
+    """Process the ordinary 29-bit data frames ``k0, k0+1, ...`` until one needs the
+    engine's Python or the caller's attention. Returns ``(k, Stop)``.
+
+    After a frame at ``t`` with ``t >= poll_at`` or ``t < poll_at - poll_clock_back_s`` the
+    call returns POLL (the engine's poll has frames due); before a frame that comes more
+    than ``idle_s`` after the newest time stamp used, IDLE (the daemon would have polled in
+    between)."""
+    clock = state.clock[0]
+    counts = state.counts[0]
+    k = k0
+    n = frames.t.shape[0]
+    while k < n:
+        t = frames.t[k]
+        if k > k0 and t > clock.last_t + idle_s:
+            return k, Stop.IDLE
+        if clock.waiting != 0:
+            return k, Stop.PYTHON
+        arb = np.int64(frames.arbitration_id[k])
+        k_slot = find_slot(state.slots, arb)
+        length = np.int64(frames.length[k])
+        if k_slot < 0 or state.slots[k_slot].role == Role.PYTHON \
+                or length < state.slots[k_slot].min_length:
+            return k, Stop.PYTHON
+        payload = frames.payload[k]
+        counts.frames += 1
+        verdict = admit(state, k_slot, arb, t, payload, length)
+        if verdict == Verdict.JUMP:
+            counts.frames -= 1  # the engine takes it from here
+            return k, Stop.TIME_JUMP
+        k += 1
+        if verdict == Verdict.ADMIT:
+            counts.na_values += count_na(state, k_slot, payload)
+            if route(state, bank.meas, k_slot, t, payload):
+                stepped, bad = step_rows(kind, bank, t)
+                counts.samples += stepped
+                if bad:
+                    return k, Stop.DIVERGED
+        if t >= poll_at or t < poll_at - clock.poll_clock_back_s:
+            return k, Stop.POLL
+    return k, Stop.DONE

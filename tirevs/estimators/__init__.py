@@ -57,6 +57,7 @@ def make_estimator(name: str, params: ModelParams | None = None,
         known = {f.name for f in fields(g)}
         bad = sorted(set(gains) - known)
         if bad:
-            raise ValueError(f"unknown gain {bad[0]!r} for {name} (known: {', '.join(sorted(known))})")
+            raise ValueError(f"unknown gain {bad[0]!r} for {name} "
+                             f"(known: {', '.join(sorted(known))})")
         g = type(g)(**{**{f.name: getattr(g, f.name) for f in fields(g)}, **gains})
     return cls(params, g, initial, t_ambient_degc)

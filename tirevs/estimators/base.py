@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Sequence
 
 import numpy as np
 from numba import njit
@@ -15,48 +16,95 @@ from tirevs.model import BAR_TO_PA, FASTMATH, ModelParams
 
 NAN = math.nan
 
-# Layout of the common head of every estimator's state vector.
-S_T, S_X, S_VM, S_WM, S_U, S_INIT = 0, 1, 5, 6, 7, 8
-S_HEAD = 9
+
+
+def layout(name: str, fields: Sequence[tuple[str, int]], base: Any = None) -> Any:
+    """The offsets of a flat float64 vector made of named fields of given sizes.
+
+    Returns an instance of a namedtuple class called ``name``: each field's first index,
+    after those of ``base`` (a layout this one extends), and ``size``, the length of the
+    vector. numba reads a global namedtuple as constants, so compiled code indexes the
+    vector by name (``s[HEAD.x + PRESSURE]``) at the cost of a literal.
+    """
+    names = list(base._fields[:-1]) if base is not None else []
+    offsets = list(base[:-1]) if base is not None else []
+    at = base.size if base is not None else 0
+    for field, size in fields:
+        names.append(field)
+        offsets.append(at)
+        at += size
+    return namedtuple(name, names + ["size"])(*offsets, at)
+
+
+def gain_layout(name: str, names: Sequence[str]) -> Any:
+    """The index of each gain in a gains vector (:func:`pack_gains`), in ``names`` order."""
+    return layout(name, [(n, 1) for n in names])
+
+
+def pack_gains(gains: Any, index: Any, t_ambient_degc: float) -> np.ndarray:
+    """The gains vector of a gains dataclass in the order of ``index`` (a
+    :func:`gain_layout`); the field ``t_ambient_degc`` is the ambient temperature."""
+    return np.array([t_ambient_degc if n == "t_ambient_degc" else float(getattr(gains, n))
+                     for n in index._fields[:-1]])
+
+
+#: the head every estimator's state vector starts with: its time [s], the state x =
+#: [v, omega, T, P], the measurements held (v, omega, wheel torque u, nan = none yet) and
+#: 1.0 once the first sample came
+HEAD = layout("StateHead", [("t", 1), ("x", 4), ("v_meas", 1), ("omega_meas", 1),
+                            ("u", 1), ("init", 1)])
+#: positions in x (``s[HEAD.x + PRESSURE]``)
+V, OMEGA, TEMPERATURE, PRESSURE = 0, 1, 2, 3
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def _hold(s, t_new, v_m, w_m, u_m):
+def hold_measurements(s, t_new, v_m, w_m, u_m):
     """Store the newest measurements; return the time since the last update [s].
 
     The first sample starts the clock (0 is returned); a sample older than the last one
     returns a negative time and the caller ignores it (its values are not held either).
     """
-    if s[S_INIT] == 0.0:
-        s[S_T] = t_new
-        s[S_INIT] = 1.0
-    dt = t_new - s[S_T]
+    if s[HEAD.init] == 0.0:
+        s[HEAD.t] = t_new
+        s[HEAD.init] = 1.0
+    dt = t_new - s[HEAD.t]
     if dt < 0.0 or math.isnan(dt):
         return -1.0
     if not math.isnan(u_m):
-        s[S_U] = u_m
+        s[HEAD.u] = u_m
     if not math.isnan(v_m):
-        s[S_VM] = v_m
+        s[HEAD.v_meas] = v_m
     if not math.isnan(w_m):
-        s[S_WM] = w_m
+        s[HEAD.omega_meas] = w_m
     return dt
 
 
-def _make_batch(step):
+def make_batch(step):
+    """A compiled loop of ``step`` over a recording, writing x into ``out`` (4 x N)."""
     @njit(cache=False, fastmath=FASTMATH, error_model="numpy")
     def batch(s, prm, g, t, vm, wm, um, out):
         for k in range(t.shape[0]):
             step(s, prm, g, t[k], vm[k], wm[k], um[k])
-            out[0, k] = s[S_X]
-            out[1, k] = s[S_X + 1]
-            out[2, k] = s[S_X + 2]
-            out[3, k] = s[S_X + 3]
+            for i in range(4):
+                out[i, k] = s[HEAD.x + i]
     return batch
 
 
 #: physical region of the state; outside it (or not finite) an estimator has diverged
 P_BOUNDS_BAR = (0.3, 15.0)
 T_BOUNDS_DEGC = (-60.0, 200.0)
+V_BOUND_MPS = 1e3
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def in_physical_region(s):
+    """Whether a state row is inside the physical region (:data:`P_BOUNDS_BAR`,
+    :data:`T_BOUNDS_DEGC`, ``|v| < V_BOUND_MPS``); a nan is outside."""
+    p = s[HEAD.x + PRESSURE]
+    temp = s[HEAD.x + TEMPERATURE]
+    v = s[HEAD.x + V]
+    return (P_BOUNDS_BAR[0] < p < P_BOUNDS_BAR[1] and T_BOUNDS_DEGC[0] < temp < T_BOUNDS_DEGC[1]
+            and -V_BOUND_MPS < v < V_BOUND_MPS)
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
@@ -119,7 +167,7 @@ class Estimator:
     #: the compiled step and its batch loop (set by each estimator, as staticmethods)
     _kernel: ClassVar[Any]
     _batch_kernel: ClassVar[Any]
-    _n_state: ClassVar[int] = S_HEAD
+    _n_state: ClassVar[int] = HEAD.size
 
     def __init__(self, params: ModelParams | None = None, gains: Any = None,
                  initial: InitialGuess | None = None, t_ambient_degc: float = 25.0) -> None:
@@ -148,8 +196,8 @@ class Estimator:
         if initial is not None:
             self.initial = initial
         s = np.zeros(self._n_state)
-        s[S_X:S_X + 4] = self.initial.as_array()
-        s[S_VM] = s[S_WM] = s[S_U] = NAN
+        s[HEAD.x:HEAD.x + 4] = self.initial.as_array()
+        s[HEAD.v_meas] = s[HEAD.omega_meas] = s[HEAD.u] = NAN
         if getattr(self, "_s", None) is not None:
             self._s[:] = s  # in place: the state may be a row of a caller's array (bind)
         else:
@@ -168,11 +216,11 @@ class Estimator:
     @property
     def state(self) -> np.ndarray:
         """Current ``[v, omega, T, P]`` (a copy)."""
-        return self._s[S_X:S_X + 4].copy()
+        return self._s[HEAD.x:HEAD.x + 4].copy()
 
     @property
     def time_s(self) -> float:
-        return float(self._s[S_T])
+        return float(self._s[HEAD.t])
 
     def pressure_sd_bar(self) -> float:
         """Standard deviation of the pressure estimate [bar] if the estimator has one."""
@@ -203,20 +251,11 @@ class Estimator:
         self._step(sample.t_s, sample.v_mps, sample.omega_radps, sample.torque_nm)
         return self.estimate()
 
-    def advance(self, sample: Sample) -> bool:
-        """:meth:`update` without building the estimate (the per-frame fast path).
-
-        Returns False if the state left the physical region ``0.3 < P < 15 bar``,
-        ``-60 < T < 200 degC`` or is not finite (the caller resets the estimator).
-        """
-        self._step(sample.t_s, sample.v_mps, sample.omega_radps, sample.torque_nm)
-        v, w, temp, p = self._s[S_X:S_X + 4].tolist()
-        return (P_BOUNDS_BAR[0] < p < P_BOUNDS_BAR[1] and T_BOUNDS_DEGC[0] < temp < T_BOUNDS_DEGC[1]
-                and -1e3 < v < 1e3 and -1e4 < w < 1e4)
-
     def estimate(self) -> Estimate:
         """The current estimate, with radius (12) and C_rr (5) from the estimated state."""
-        t, v, w, temp, p, _, _, u, init = self._s[:S_HEAD].tolist()
+        head = self._s[:HEAD.size].tolist()
+        t, init, u = head[HEAD.t], head[HEAD.init], head[HEAD.u]
+        v, w, temp, p = head[HEAD.x:HEAD.x + 4]
         finite = abs(v) < math.inf and abs(w) < math.inf and abs(temp) < math.inf and \
             abs(p) < math.inf
         if finite:

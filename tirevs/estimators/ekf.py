@@ -10,29 +10,29 @@ from numba import njit
 
 from tirevs import model
 from tirevs.estimators.base import (
-    S_HEAD,
-    S_T,
-    S_U,
-    S_X,
+    HEAD,
     Estimator,
     InitialGuess,
-    _hold,
-    _make_batch,
+    gain_layout,
+    hold_measurements,
+    layout,
+    make_batch,
+    pack_gains,
 )
 from tirevs.model import FASTMATH
 
-# EKF gains vector layout
-(E_QV, E_QW, E_QT, E_QP, E_RV, E_RW, E_H, E_TAMB, E_JTAU, E_JTHR, E_JVAR, E_JHOLD,
- E_PMIN, E_PMAX, E_NTAU) = range(15)
-N_EKF_GAINS = 15
-# EKF extra state: covariance (16), jump detector statistic, time of last jump
-S_COV = S_HEAD
-S_JSTAT = S_HEAD + 16
-S_JLAST = S_HEAD + 17
-S_RV = S_HEAD + 18   # estimated relative noise variance of v (adaptive R)
-S_RW = S_HEAD + 19   # estimated relative noise variance of omega
-S_TW = S_HEAD + 20   # time of the last omega measurement (the jump detector's clock)
-N_EKF_STATE = S_HEAD + 21
+#: the EKF's gains vector (:meth:`EkfGains.as_array`), by :class:`EkfGains` field name
+GAIN = gain_layout("EkfGainIndex", (
+    "q_v", "q_omega", "q_temperature", "q_pressure", "meas_rel_std_v", "meas_rel_std_omega",
+    "h_max_s", "t_ambient_degc", "jump_tau_s", "jump_threshold", "jump_var_bar2",
+    "jump_hold_s", "pressure_min_bar", "pressure_max_bar", "adaptive_noise_tau_s"))
+#: the EKF's state vector: the head, the covariance P (4 x 4, row-major), the jump
+#: detector's statistic and the time of its last jump, the learnt relative noise variances
+#: of v and omega (adaptive R) and the time of the last omega measurement (the jump
+#: detector's clock)
+STATE = layout("EkfState", [("cov", 16), ("jump_stat", 1), ("jump_last", 1),
+                            ("rel_var_v", 1), ("rel_var_omega", 1), ("t_omega", 1)],
+               base=HEAD)
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
@@ -59,6 +59,17 @@ def _matmul(a, b, out):
             acc = 0.0
             for k in range(4):
                 acc += a[i, k] * b[k, j]
+            out[i, j] = acc
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def _matmul_transposed(a, b, out):
+    """``out = a @ b.T`` for 4 x 4 matrices."""
+    for i in range(4):
+        for j in range(4):
+            acc = 0.0
+            for k in range(4):
+                acc += a[i, k] * b[j, k]
             out[i, j] = acc
 
 
@@ -127,23 +138,23 @@ def ekf_step(s, prm, g, t_new, v_m, w_m, u_m):
     detector low-pass filters the normalised omega innovation (time constant ``jump_tau_s``);
     past ``jump_threshold`` it adds ``jump_var_bar2`` to the pressure variance.
     """
-    dt_total = _hold(s, t_new, v_m, w_m, u_m)
+    dt_total = hold_measurements(s, t_new, v_m, w_m, u_m)
     if dt_total < 0.0:
         return
-    x = s[S_X:S_X + 4]
-    cov = s[S_COV:S_COV + 16].reshape((4, 4))
-    u = s[S_U]
+    x = s[HEAD.x:HEAD.x + 4]
+    cov = s[STATE.cov:STATE.cov + 16].reshape((4, 4))
+    u = s[HEAD.u]
     a = np.empty((4, 4))
     tmp = np.empty((4, 4))
     if dt_total > 0.0 and not math.isnan(u):
         # the Jacobian at the start of the interval serves all its substeps: the state is
         # integrated with the full model at every substep, the covariance with
         # F = (I + A h)^n (by repeated squaring) and the process noise Q dt
-        f0 = _jacobian(x, u, g[E_TAMB], prm, a)
+        f0 = _jacobian(x, u, g[GAIN.t_ambient_degc], prm, a)
         # explicit Euler is stable for h |lambda| < 2; the wheel's slip mode (lambda about
         # d omega_dot / d omega, -420 1/s at 50 km/h, growing as 1/omega towards
         # standstill) sets the substep, never longer than h_max
-        h_lim = g[E_H]
+        h_lim = g[GAIN.h_max_s]
         stiff = abs(a[1, 1]) + abs(a[0, 0])
         if stiff * h_lim > 1.0:
             h_lim = 1.0 / stiff
@@ -170,50 +181,47 @@ def ekf_step(s, prm, g, t_new, v_m, w_m, u_m):
             a[:, :] = f
         for k in range(n):
             if k > 0:
-                f0 = model.derivatives(x[0], x[1], x[2], x[3], u, g[E_TAMB], prm)
+                f0 = model.derivatives(x[0], x[1], x[2], x[3], u, g[GAIN.t_ambient_degc], prm)
             x[0] += h * f0[0]
             x[1] += h * f0[1]
             x[2] += h * f0[2]
         # cov = F cov F^T + Q dt
         _matmul(a, cov, tmp)
-        for i in range(4):
-            for j in range(4):
-                acc = 0.0
-                for k in range(4):
-                    acc += tmp[i, k] * a[j, k]
-                cov[i, j] = acc
-        cov[0, 0] += g[E_QV] * dt_total
-        cov[1, 1] += g[E_QW] * dt_total
-        cov[2, 2] += g[E_QT] * dt_total
-        cov[3, 3] += g[E_QP] * dt_total
-    s[S_T] = t_new
+        _matmul_transposed(tmp, a, cov)
+        cov[0, 0] += g[GAIN.q_v] * dt_total
+        cov[1, 1] += g[GAIN.q_omega] * dt_total
+        cov[2, 2] += g[GAIN.q_temperature] * dt_total
+        cov[3, 3] += g[GAIN.q_pressure] * dt_total
+    s[HEAD.t] = t_new
     if not math.isnan(v_m):
-        rv = _noise_variance(s, S_RV, g[E_RV], g[E_NTAU], dt_total, v_m - x[0], cov[0, 0], v_m)
+        rv = _noise_variance(s, STATE.rel_var_v, g[GAIN.meas_rel_std_v],
+                             g[GAIN.adaptive_noise_tau_s], dt_total, v_m - x[0], cov[0, 0], v_m)
         _scalar_update(x, cov, 0, v_m, rv)
     if not math.isnan(w_m):
-        rw = _noise_variance(s, S_RW, g[E_RW], g[E_NTAU], dt_total, w_m - x[1], cov[1, 1], w_m)
+        rw = _noise_variance(s, STATE.rel_var_omega, g[GAIN.meas_rel_std_omega],
+                             g[GAIN.adaptive_noise_tau_s], dt_total, w_m - x[1], cov[1, 1], w_m)
         nu = _scalar_update(x, cov, 1, w_m, rw)
         # jump detector: a persistent bias of the omega innovation means the radius moved;
         # its filter runs on the omega samples' own spacing (another input's sample just
         # before would otherwise shrink the threshold to nothing)
-        dt_w = t_new - s[S_TW]
-        s[S_TW] = t_new
-        if dt_w > 0.0 and dt_w < 10.0 * g[E_JTAU]:
-            alpha = dt_w / (g[E_JTAU] + dt_w)
-            s[S_JSTAT] += alpha * (nu - s[S_JSTAT])
+        dt_w = t_new - s[STATE.t_omega]
+        s[STATE.t_omega] = t_new
+        if dt_w > 0.0 and dt_w < 10.0 * g[GAIN.jump_tau_s]:
+            alpha = dt_w / (g[GAIN.jump_tau_s] + dt_w)
+            s[STATE.jump_stat] += alpha * (nu - s[STATE.jump_stat])
             # normalise by the std of the filtered statistic under white innovations
-            thr = g[E_JTHR] * math.sqrt(alpha / (2.0 - alpha))
-            if abs(s[S_JSTAT]) > thr and t_new - s[S_JLAST] > g[E_JHOLD]:
-                cov[3, 3] += g[E_JVAR]
-                s[S_JLAST] = t_new
-                s[S_JSTAT] = 0.0
-    if x[3] < g[E_PMIN]:
-        x[3] = g[E_PMIN]
-    elif x[3] > g[E_PMAX]:
-        x[3] = g[E_PMAX]
+            thr = g[GAIN.jump_threshold] * math.sqrt(alpha / (2.0 - alpha))
+            if abs(s[STATE.jump_stat]) > thr and t_new - s[STATE.jump_last] > g[GAIN.jump_hold_s]:
+                cov[3, 3] += g[GAIN.jump_var_bar2]
+                s[STATE.jump_last] = t_new
+                s[STATE.jump_stat] = 0.0
+    if x[3] < g[GAIN.pressure_min_bar]:
+        x[3] = g[GAIN.pressure_min_bar]
+    elif x[3] > g[GAIN.pressure_max_bar]:
+        x[3] = g[GAIN.pressure_max_bar]
 
 
-_ekf_batch = _make_batch(ekf_step)
+_ekf_batch = make_batch(ekf_step)
 
 
 @dataclass(frozen=True, slots=True)
@@ -245,11 +253,7 @@ class EkfGains:
     adaptive_noise_tau_s: float = 5.0
 
     def as_array(self, t_ambient_degc: float) -> np.ndarray:
-        return np.array([self.q_v, self.q_omega, self.q_temperature, self.q_pressure,
-                         self.meas_rel_std_v, self.meas_rel_std_omega, self.h_max_s,
-                         t_ambient_degc, self.jump_tau_s, self.jump_threshold,
-                         self.jump_var_bar2, self.jump_hold_s, self.pressure_min_bar,
-                         self.pressure_max_bar, self.adaptive_noise_tau_s])
+        return pack_gains(self, GAIN, t_ambient_degc)
 
 
 class ExtendedKalmanFilter(Estimator):
@@ -257,7 +261,7 @@ class ExtendedKalmanFilter(Estimator):
 
     name = "ekf"
     gains_type = EkfGains
-    _n_state = N_EKF_STATE
+    _n_state = STATE.size
 
     def reset(self, initial: InitialGuess | None = None, *,
               sd_temperature_degc: float | None = None,
@@ -267,21 +271,21 @@ class ExtendedKalmanFilter(Estimator):
         sd_t = sd_temperature_degc if sd_temperature_degc else g.sd0_temperature_degc
         sd_p = sd_pressure_bar if sd_pressure_bar else g.sd0_pressure_bar
         cov = np.diag([g.sd0_v_mps ** 2, g.sd0_omega_radps ** 2, sd_t ** 2, sd_p ** 2])
-        self._s[S_COV:S_COV + 16] = cov.ravel()
-        self._s[S_JLAST] = -1e9
-        self._s[S_TW] = -1e9
-        self._s[S_RV] = g.meas_rel_std_v ** 2
-        self._s[S_RW] = g.meas_rel_std_omega ** 2
+        self._s[STATE.cov:STATE.cov + 16] = cov.ravel()
+        self._s[STATE.jump_last] = -1e9
+        self._s[STATE.t_omega] = -1e9
+        self._s[STATE.rel_var_v] = g.meas_rel_std_v ** 2
+        self._s[STATE.rel_var_omega] = g.meas_rel_std_omega ** 2
 
     @property
     def covariance(self) -> np.ndarray:
-        return self._s[S_COV:S_COV + 16].reshape(4, 4).copy()
+        return self._s[STATE.cov:STATE.cov + 16].reshape(4, 4).copy()
 
     def pressure_sd_bar(self) -> float:
-        return float(math.sqrt(max(self._s[S_COV + 15], 0.0)))
+        return float(math.sqrt(max(self._s[STATE.cov + 15], 0.0)))
 
     def temperature_sd_degc(self) -> float:
-        return float(math.sqrt(max(self._s[S_COV + 10], 0.0)))
+        return float(math.sqrt(max(self._s[STATE.cov + 10], 0.0)))
 
     _kernel = staticmethod(ekf_step)
     _batch_kernel = staticmethod(_ekf_batch)

@@ -49,18 +49,31 @@ import numpy as np
 from numba import njit
 
 from tirevs import model
-from tirevs.estimators.base import S_HEAD, S_T, S_U, S_VM, S_WM, S_X, Estimator, _hold, _make_batch
+from tirevs.estimators.base import (
+    HEAD,
+    Estimator,
+    gain_layout,
+    hold_measurements,
+    layout,
+    make_batch,
+    pack_gains,
+)
 from tirevs.model import FASTMATH, ModelParams
 
-# SMO gains vector layout
-(G_L1, G_L2, G_L3, G_L4, G_PHI1, G_PHI2, G_H, G_TAMB, G_TAU1, G_K4, G_PHI4, G_TAU2, G_TON,
- G_START, G_DEC, G_NSIG, G_TAUN, G_TMIN, G_TMAX, G_PMIN, G_PMAX) = range(21)
-N_SMO_GAINS = 21
-
-# SMO extra state: the two injection filters, the start time, and the noise estimator
-(S_Z1, S_Z2, S_T0, S_RUN, S_V1, S_V2, S_W1, S_W2, S_VARV, S_VARW, S_NV, S_NW,
- S_TS) = range(S_HEAD, S_HEAD + 13)
-N_SMO_STATE = S_HEAD + 13
+#: the observer's gains vector (:meth:`SmoGains.as_array`), by :class:`SmoGains` field name
+GAIN = gain_layout("SmoGainIndex", (
+    "l1_per_s", "l2_per_s", "l3_degc_per_s", "l4_bar_per_s", "phi1_mps", "phi2_radps",
+    "h_max_s", "t_ambient_degc", "eoi_tau_s", "reach_gain", "reach_phi_radps", "reach_tau_s",
+    "temperature_delay_s", "startup_least_squares", "decouple_speed", "noise_sigmas",
+    "noise_tau_s", "temperature_min_degc", "temperature_max_degc", "pressure_min_bar",
+    "pressure_max_bar"))
+#: the observer's state vector: the head, the two injection filters z1 and z2, the start
+#: time and whether it runs, and the noise estimator (the last two samples of v and of
+#: omega, their noise variances and sample counts, the mean sampling period)
+STATE = layout("SmoState", [
+    ("z1", 1), ("z2", 1), ("t0", 1), ("running", 1), ("v_prev1", 1), ("v_prev2", 1),
+    ("w_prev1", 1), ("w_prev2", 1), ("var_v", 1), ("var_w", 1), ("n_v", 1), ("n_w", 1),
+    ("period", 1)], base=HEAD)
 
 #: fresh samples needed before the noise estimate widens the boundary layers
 _NOISE_MIN_SAMPLES = 12.0
@@ -124,83 +137,87 @@ def _noise_update(s, x, i1, i2, ivar, icnt, dt, tau):
 def smo_step(s, prm, g, t_new, v_m, w_m, u_m):
     """Advance the sliding-mode observer (18) to ``t_new`` (explicit Euler substeps).
 
-    ``s`` is the state vector (``S_*`` layout), ``prm`` the packed model parameters, ``g``
-    the gains (``G_*`` layout, :meth:`SmoGains.as_array`). The measurements of the new sample
+    ``s`` is the state vector (:data:`STATE`), ``prm`` the packed model parameters, ``g``
+    the gains (:data:`GAIN`, :meth:`SmoGains.as_array`). The measurements of the new sample
     are held over the interval, integrated in substeps of at most ``h_max``. L3 and L4 carry
     their sign: eq. (18) as printed has ``+L3 sign(e1)`` and ``+L4 sign(e2)``.
 
     With every correction off (the defaults of :class:`SmoGains`) this is eq. (18) exactly;
     the corrections are described in the module docstring.
     """
-    dt_total = _hold(s, t_new, v_m, w_m, u_m)
+    dt_total = hold_measurements(s, t_new, v_m, w_m, u_m)
     if dt_total < 0.0:
         return
-    if g[G_NSIG] > 0.0 and (dt_total > 0.0 or s[S_NW] == 0.0):
+    if g[GAIN.noise_sigmas] > 0.0 and (dt_total > 0.0 or s[STATE.n_w] == 0.0):
         if not math.isnan(v_m):
-            _noise_update(s, v_m, S_V1, S_V2, S_VARV, S_NV, dt_total, g[G_TAUN])
+            _noise_update(s, v_m, STATE.v_prev1, STATE.v_prev2, STATE.var_v, STATE.n_v,
+                          dt_total, g[GAIN.noise_tau_s])
         if not math.isnan(w_m):
-            _noise_update(s, w_m, S_W1, S_W2, S_VARW, S_NW, dt_total, g[G_TAUN])
+            _noise_update(s, w_m, STATE.w_prev1, STATE.w_prev2, STATE.var_w, STATE.n_w,
+                          dt_total, g[GAIN.noise_tau_s])
         if dt_total > 0.0:
-            if s[S_TS] == 0.0:
-                s[S_TS] = dt_total
+            if s[STATE.period] == 0.0:
+                s[STATE.period] = dt_total
             else:
-                s[S_TS] += 0.01 * (dt_total - s[S_TS])
+                s[STATE.period] += 0.01 * (dt_total - s[STATE.period])
     if dt_total == 0.0:
         return
-    if math.isnan(s[S_U]) or math.isnan(s[S_VM]) or math.isnan(s[S_WM]):
-        s[S_T] = t_new
+    if math.isnan(s[HEAD.u]) or math.isnan(s[HEAD.v_meas]) or math.isnan(s[HEAD.omega_meas]):
+        s[HEAD.t] = t_new
         return
-    if s[S_RUN] == 0.0:
-        s[S_RUN] = 1.0
-        s[S_T0] = s[S_T]
-    n = int(math.ceil(dt_total / g[G_H] - 1e-9))
+    if s[STATE.running] == 0.0:
+        s[STATE.running] = 1.0
+        s[STATE.t0] = s[HEAD.t]
+    n = int(math.ceil(dt_total / g[GAIN.h_max_s] - 1e-9))
     if n < 1:
         n = 1
     h = dt_total / n
-    vm = s[S_VM]
-    wm = s[S_WM]
-    u = s[S_U]
-    v = s[S_X]
-    w = s[S_X + 1]
-    temp = s[S_X + 2]
-    p = s[S_X + 3]
-    z1 = s[S_Z1]
-    z2 = s[S_Z2]
-    a1 = h / (g[G_TAU1] + h)
-    a2 = h / (g[G_TAU2] + h)
-    l1 = g[G_L1]
-    l2 = g[G_L2]
-    l3 = g[G_L3]
-    l4 = g[G_L4]
-    k4 = g[G_K4] if l4 >= 0.0 else -g[G_K4]
-    phi1 = g[G_PHI1]
-    phi2 = g[G_PHI2]
-    phi4 = g[G_PHI4]
-    if g[G_NSIG] > 0.0 and s[S_NV] > _NOISE_MIN_SAMPLES and s[S_NW] > _NOISE_MIN_SAMPLES:
+    vm = s[HEAD.v_meas]
+    wm = s[HEAD.omega_meas]
+    u = s[HEAD.u]
+    v = s[HEAD.x]
+    w = s[HEAD.x + 1]
+    temp = s[HEAD.x + 2]
+    p = s[HEAD.x + 3]
+    z1 = s[STATE.z1]
+    z2 = s[STATE.z2]
+    a1 = h / (g[GAIN.eoi_tau_s] + h)
+    a2 = h / (g[GAIN.reach_tau_s] + h)
+    l1 = g[GAIN.l1_per_s]
+    l2 = g[GAIN.l2_per_s]
+    l3 = g[GAIN.l3_degc_per_s]
+    l4 = g[GAIN.l4_bar_per_s]
+    k4 = g[GAIN.reach_gain] if l4 >= 0.0 else -g[GAIN.reach_gain]
+    phi1 = g[GAIN.phi1_mps]
+    phi2 = g[GAIN.phi2_radps]
+    phi4 = g[GAIN.reach_phi_radps]
+    if g[GAIN.noise_sigmas] > 0.0 and s[STATE.n_v] > _NOISE_MIN_SAMPLES \
+            and s[STATE.n_w] > _NOISE_MIN_SAMPLES:
         # a boundary layer never narrower than nsig standard deviations of its argument: the
         # speed error after the EOI filter, the pressure residual after the reaching filter
-        ts = s[S_TS]
-        b1 = g[G_NSIG] * math.sqrt(s[S_VARV] * ts / (2.0 * g[G_TAU1] + ts))
+        ts = s[STATE.period]
+        b1 = g[GAIN.noise_sigmas] * math.sqrt(s[STATE.var_v] * ts / (2.0 * g[GAIN.eoi_tau_s] + ts))
         if b1 > phi1:
             phi1 = b1
-        b4 = g[G_NSIG] * math.sqrt(s[S_VARW] * ts / (2.0 * g[G_TAU2] + ts))
+        b4 = g[GAIN.noise_sigmas] * math.sqrt(
+            s[STATE.var_w] * ts / (2.0 * g[GAIN.reach_tau_s] + ts))
         if b4 > phi4:
             phi4 = b4
-    tk = s[S_T] - s[S_T0]
+    tk = s[HEAD.t] - s[STATE.t0]
     for _ in range(n):
         tk += h
-        dv, dw, dT = model.derivatives(v, w, temp, p, u, g[G_TAMB], prm)
+        dv, dw, dT = model.derivatives(v, w, temp, p, u, g[GAIN.t_ambient_degc], prm)
         e1 = vm - v
         e2 = wm - w
         gain1 = l1
-        if g[G_START] > 0.0 and 1.0 / tk > gain1:
+        if g[GAIN.startup_least_squares] > 0.0 and 1.0 / tk > gain1:
             gain1 = 1.0 / tk
         z1 += a1 * (e1 - z1)
         r_p = e2
-        if g[G_DEC] > 0.0:
+        if g[GAIN.decouple_speed] > 0.0:
             r_p = e2 - z1 / model.effective_radius(p, v, prm)
         inj3 = 0.0
-        if tk >= g[G_TON]:
+        if tk >= g[GAIN.temperature_delay_s]:
             inj3 = l3 * _switch(z1, phi1)
         inj4 = l4 * _switch(r_p, phi2)
         if k4 != 0.0:
@@ -210,24 +227,24 @@ def smo_step(s, prm, g, t_new, v_m, w_m, u_m):
         w += h * (dw + l2 * e2)
         temp += h * (dT + inj3)
         p += h * inj4
-        if temp < g[G_TMIN]:
-            temp = g[G_TMIN]
-        elif temp > g[G_TMAX]:
-            temp = g[G_TMAX]
-        if p < g[G_PMIN]:
-            p = g[G_PMIN]
-        elif p > g[G_PMAX]:
-            p = g[G_PMAX]
-    s[S_X] = v
-    s[S_X + 1] = w
-    s[S_X + 2] = temp
-    s[S_X + 3] = p
-    s[S_Z1] = z1
-    s[S_Z2] = z2
-    s[S_T] = t_new
+        if temp < g[GAIN.temperature_min_degc]:
+            temp = g[GAIN.temperature_min_degc]
+        elif temp > g[GAIN.temperature_max_degc]:
+            temp = g[GAIN.temperature_max_degc]
+        if p < g[GAIN.pressure_min_bar]:
+            p = g[GAIN.pressure_min_bar]
+        elif p > g[GAIN.pressure_max_bar]:
+            p = g[GAIN.pressure_max_bar]
+    s[HEAD.x] = v
+    s[HEAD.x + 1] = w
+    s[HEAD.x + 2] = temp
+    s[HEAD.x + 3] = p
+    s[STATE.z1] = z1
+    s[STATE.z2] = z2
+    s[HEAD.t] = t_new
 
 
-_smo_batch = _make_batch(smo_step)
+_smo_batch = make_batch(smo_step)
 
 
 @dataclass(frozen=True, slots=True)
@@ -317,14 +334,7 @@ class SmoGains:
             raise ValueError("pressure_min_bar must be < pressure_max_bar")
 
     def as_array(self, t_ambient_degc: float) -> np.ndarray:
-        return np.array([self.l1_per_s, self.l2_per_s, self.l3_degc_per_s, self.l4_bar_per_s,
-                         self.phi1_mps, self.phi2_radps, self.h_max_s, t_ambient_degc,
-                         self.eoi_tau_s, self.reach_gain, self.reach_phi_radps,
-                         self.reach_tau_s, self.temperature_delay_s,
-                         float(self.startup_least_squares), float(self.decouple_speed),
-                         self.noise_sigmas, self.noise_tau_s, self.temperature_min_degc,
-                         self.temperature_max_degc, self.pressure_min_bar,
-                         self.pressure_max_bar])
+        return pack_gains(self, GAIN, t_ambient_degc)
 
 
 @dataclass(frozen=True, slots=True)
@@ -448,7 +458,7 @@ class SlidingModeObserver(Estimator):
 
     name = "literal"
     gains_type = SmoGains
-    _n_state = N_SMO_STATE
+    _n_state = STATE.size
 
     _kernel = staticmethod(smo_step)
     _batch_kernel = staticmethod(_smo_batch)

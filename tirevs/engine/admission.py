@@ -1,0 +1,206 @@
+"""Admission of input frames: the bus clock, the outlier hold, one sender per input PGN.
+
+:class:`Admission` builds the compiled path's per-frame state (:class:`KernelState`: one
+slot per input PGN with its field table, the wheels' routes, the inputs) from the codec and
+the configuration, runs the admission checks of the frames the engine's Python handles (the
+compiled ones, :func:`tirevs.engine.kernel.admit`), and reads the state back.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from typing import Callable, Sequence
+
+import numpy as np
+
+from tirevs.config import ServiceConfig
+from tirevs.engine import kernel
+from tirevs.engine.kernel import Role, Verdict
+from tirevs.j1939.codec import Codec, HrwFrame
+from tirevs.j1939.ids import (
+    INPUT_NAMES,
+    INPUT_PGNS,
+    PGN_CCVS1,
+    PGN_EEC1,
+    PGN_ETC2,
+    PGN_HRW,
+    PGN_VDS,
+)
+
+log = logging.getLogger("tirevs.engine.engine")
+
+#: default period [s] of an input whose DBC gives no cycle time
+DEFAULT_PERIOD_S = 0.1
+#: poll() before ``next_poll_s`` has nothing to do, unless the clock went back by more
+POLL_CLOCK_BACK_S = 1.0
+#: a frame of the same identifier sooner than this fraction of its period is a burst
+BURST_FRACTION = 0.2
+#: a frame older than the newest by more than this is a clock step back, not reordering
+TIME_BACK_TOLERANCE_S = 0.5
+#: inputs that resume after a longer silence restart the estimators (no integration over it)
+GAP_RESEED_S = 5.0
+#: a frame off the bus clock (a step back or a jump forward) is held as an outlier until a
+#: second one agrees with it to within this [s]; then the clock follows (see Admission.admit)
+JUMP_AGREE_S = GAP_RESEED_S
+#: an outlier no later frame agreed with is forgotten after this much bus time [s]
+JUMP_FORGET_S = 1.0
+#: at most one log line per this much bus time when an input's sender changes
+SENDER_LOG_PERIOD_S = 60.0
+
+
+def _role(pgn: int, v_pgn: int, wheel_pgns: set[int]) -> Role:
+    """What an input PGN feeds, given the speed reference and the wheel-speed PGNs."""
+    if pgn == PGN_HRW and pgn in wheel_pgns and pgn != v_pgn:
+        return Role.WHEELS
+    if pgn == v_pgn and pgn in (PGN_CCVS1, PGN_VDS) and pgn not in wheel_pgns:
+        return Role.SPEED
+    if pgn == PGN_EEC1:
+        return Role.TORQUE
+    if pgn == PGN_ETC2:
+        return Role.GEAR
+    if pgn in wheel_pgns or pgn == v_pgn:
+        return Role.PYTHON  # EBC2's relative speeds: the codec's record
+    return Role.OTHER
+
+
+class Admission:
+    """The input side of the engine: per-input slots, the bus clock and the inputs' values.
+
+    Parameters
+    ----------
+    config : ServiceConfig
+        The torque chain, the pinned input senders, the speed reference, ``stale_multiple``.
+    codec : Codec
+        The input PGNs, their cycle times and field tables.
+    wheel_speeds : sequence of (str, float)
+        Per wheel, its ``speed_signal`` and ``brake_radius_m``.
+    """
+
+    def __init__(self, config: ServiceConfig, codec: Codec,
+                 wheel_speeds: Sequence[tuple[str, float]]) -> None:
+        cycle = codec.input_cycle_time_s
+        mult = config.service.stale_multiple
+        self.stale_s = {pgn: mult * cycle.get(pgn, DEFAULT_PERIOD_S) for pgn in codec.input_pgns}
+        ref_msg, self.v_field = config.speed_reference.split(".")
+        self.v_pgn = INPUT_PGNS[ref_msg]
+        pgns = sorted(codec.input_pgns)
+        self.slot_of = {pgn: k for k, pgn in enumerate(pgns)}
+        tables = {pgn: codec.field_table(pgn) for pgn in pgns}
+        self.state = kernel.new_state(len(pgns), max(len(f) for _, f in tables.values()),
+                                      len(wheel_speeds))
+        self.clock = self.state.clock[0]
+        self._init_clock(config)
+        wheel_pgns = {INPUT_PGNS[signal.split(".")[0]] for signal, _ in wheel_speeds}
+        pinned = {INPUT_PGNS[name]: sa for name, sa in config.input_sources.items()}
+        for pgn, k in self.slot_of.items():
+            length, fields = tables[pgn]
+            slot = self.state.slots[k]
+            role = _role(pgn, self.v_pgn, wheel_pgns)
+            slot["key"] = pgn << 8
+            slot["role"] = role
+            slot["min_length"] = length
+            slot["pinned"] = pinned.get(pgn, -1)
+            slot["n_fields"] = len(fields)
+            slot["fraction_field"] = 2 if pgn == PGN_EEC1 and len(fields) > 2 else -1
+            slot["stale_s"] = self.stale_s[pgn]
+            slot["min_interval_s"] = BURST_FRACTION * cycle.get(pgn, DEFAULT_PERIOD_S)
+            for f, (shift, mask, vmax, _, scale, offset) in enumerate(fields):
+                self.state.fields[k, f] = (shift, mask, vmax, scale, offset)
+            # the fields whose not-available values count (na_values): those the estimators
+            # use (wheel speeds: set per route below; speed, torque, gear: the first; EBC2's
+            # record: all)
+            slot["used_fields"] = 0 if role in (Role.OTHER, Role.WHEELS) else \
+                (1 << len(fields)) - 1 if role == Role.PYTHON else 1
+        for i, (signal, radius_m) in enumerate(wheel_speeds):
+            wheel = self.state.wheels[i]
+            wheel["radius_m"] = radius_m
+            msg, fld = signal.split(".")
+            if INPUT_PGNS[msg] == PGN_HRW:
+                k = self.slot_of[PGN_HRW]
+                wheel["slot"] = k
+                wheel["field"] = HrwFrame.VALUE_FIELDS.index(fld)
+                if self.state.slots[k]["role"] == Role.WHEELS:
+                    self.state.slots[k]["used_fields"] |= 1 << int(wheel["field"])
+        self._sender_changes_logged = 0
+        self._sender_logged_at = -math.inf
+
+    def _init_clock(self, config: ServiceConfig) -> None:
+        clock = self.clock
+        gear = config.torque.gear_ratio
+        clock["gear"] = gear if gear else math.nan
+        clock["t_gear"] = math.inf if gear else -math.inf
+        clock["k_torque"] = config.torque.pct_to_wheel_nm_per_ratio
+        clock["tolerance_back_s"] = TIME_BACK_TOLERANCE_S
+        clock["gap_reseed_s"] = GAP_RESEED_S
+        clock["jump_agree_s"] = JUMP_AGREE_S
+        clock["jump_forget_s"] = JUMP_FORGET_S
+        clock["poll_clock_back_s"] = POLL_CLOCK_BACK_S
+
+    def input(self, name: str) -> float:
+        """A field of the inputs' record (``v``, ``t_v``, ``torque_pct``, ``gear`` ...)."""
+        return float(self.clock[name])
+
+    def wheel_torque(self) -> float:
+        """The wheel torque u [N m] from the last percent torque and gear ratio (nan: none)."""
+        c = self.clock
+        return float(c["torque_pct"]) * float(c["k_torque"]) * float(c["gear"])
+
+    @property
+    def bus_time_s(self) -> float:
+        """The newest input time stamp used (-inf before the first): the engine's clock."""
+        return float(self.clock["last_t"])
+
+    def admit(self, arbitration_id: int, payload: np.uint64, length: int, t_s: float,
+              slot: int, on_time_jump: Callable[[float], None]) -> bool:
+        """Checks of a decoded input frame before it is used: False if it is dropped (and
+        counted under ``stats.rejected``); ``on_time_jump(t_s)`` when it confirms a clock
+        step (the frame is then checked again). docs/architecture-engine.md lists the
+        checks (BAD_TIMESTAMP, FOREIGN_SOURCE, TIME_OUTLIER, DUPLICATE, BURST)."""
+        verdict = kernel.admit(self.state, slot, arbitration_id, t_s, payload, length)
+        if verdict == Verdict.JUMP:
+            on_time_jump(t_s)
+            verdict = kernel.admit(self.state, slot, arbitration_id, t_s, payload, length)
+        self.log_sender_change(t_s)
+        return verdict == Verdict.ADMIT
+
+    def forget_inputs(self, t_s: float) -> None:
+        """After a clock step to ``t_s``: no input value, no sender followed, no outlier."""
+        c = self.clock
+        wheels = self.state.wheels
+        wheels["t_omega"] = -math.inf
+        wheels["omega"] = math.nan
+        c["t_v"] = c["t_torque"] = -math.inf
+        c["v"] = c["torque_pct"] = math.nan
+        self.state.slots["sender"] = -1
+        self.state.slots["last_t"] = -math.inf
+        c["has_outlier"] = False
+        if math.isfinite(c["t_gear"]):
+            c["t_gear"] = -math.inf
+        c["last_t"] = t_s
+
+    def log_sender_change(self, t_s: float) -> None:
+        """A log line (at most one per SENDER_LOG_PERIOD_S of bus time) when an input PGN
+        follows a new sender."""
+        n = int(self.state.counts[0]["sender_changes"])
+        if n == self._sender_changes_logged:
+            return
+        self._sender_changes_logged = n
+        if self._sender_logged_at <= t_s < self._sender_logged_at + SENDER_LOG_PERIOD_S:
+            return
+        self._sender_logged_at = t_s
+        slots = self.state.slots
+        now = ", ".join(f"{INPUT_NAMES.get(pgn, pgn)} from 0x{slots[k]['sender'] & 0xFF:02X}"
+                        for pgn, k in self.slot_of.items() if slots[k]["sender"] >= 0)
+        log.info("an input's sender fell silent and another took over at %.3f s (%d sender "
+                 "changes so far); inputs now: %s", t_s, n, now)
+
+    def presence(self) -> dict[int, tuple[int, float, float, float, float, float]]:
+        """Per input PGN, of the frames used so far: ``(frames, first, last, longest gap,
+        where it began, time stale)``, the time stale being the sum over the gaps of what
+        exceeds the input's stale time."""
+        slots = self.state.slots
+        return {pgn: (int(slots[k]["frames"]),) + tuple(
+            float(slots[k][name]) for name in ("first", "last", "longest_gap",
+                                               "longest_gap_at", "stale_sum"))
+            for pgn, k in self.slot_of.items()}

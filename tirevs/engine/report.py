@@ -1,0 +1,81 @@
+"""What the engine publishes about a wheel: the reasons an estimate is (not) valid with
+their TIREVS_EST status codes, the wheel report, the frames to send."""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+from tirevs.datatypes import Estimate
+
+
+class Status(enum.IntEnum):
+    """TIREVS_EST ``EstimatorStatus``, the estimate's status on the wire."""
+
+    OK = 0
+    STALE = 1
+    DIVERGED = 2  #: diverged (reset) or error
+    NOT_AVAILABLE = 3
+
+
+class Reason(enum.StrEnum):
+    """Why an estimate is (not) published as valid; the text is the replay CSV's ``reason``."""
+
+    OK = "ok"
+    WAITING = "waiting for inputs"
+    WHEEL_SPEED_STALE = "wheel speed stale"
+    VEHICLE_SPEED_STALE = "vehicle speed stale"
+    TORQUE_STALE = "torque stale"
+    GEAR_STALE = "gear ratio stale"
+    DIVERGED = "diverged (reset)"
+
+    @property
+    def status(self) -> Status:
+        """The status an estimate not valid for this reason goes out with (an estimate the
+        estimator itself marks invalid while its inputs are fresh is stale)."""
+        if self is Reason.DIVERGED:
+            return Status.DIVERGED
+        if self is Reason.WAITING:
+            return Status.NOT_AVAILABLE
+        return Status.STALE
+
+
+@dataclass(frozen=True, slots=True)
+class OutFrame:
+    """A frame to send: bus time, 29-bit identifier, payload, and what it is."""
+
+    t_s: float
+    arbitration_id: int
+    data: bytes
+    kind: str
+
+
+@dataclass(frozen=True, slots=True)
+class WheelReport:
+    """The published view of one wheel (for the demo table, replay CSV and health)."""
+
+    t_s: float
+    name: str
+    location: int
+    estimate: Estimate
+    valid: bool
+    reason: Reason
+    warning: int
+    loss_fraction: float
+    quality: int
+
+    @property
+    def status(self) -> Status:
+        """The TIREVS_EST status of this view."""
+        return Status.OK if self.valid else self.reason.status
+
+
+def quality_from_sd(sd_bar: float) -> int:
+    """TIREVS_EST quality 0-5 from the pressure standard deviation (7 if unknown)."""
+    if not math.isfinite(sd_bar):
+        return 7
+    for q, limit in ((5, 0.005), (4, 0.01), (3, 0.02), (2, 0.05), (1, 0.1)):
+        if sd_bar <= limit:
+            return q
+    return 0

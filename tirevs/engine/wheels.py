@@ -1,0 +1,178 @@
+"""The monitored wheels' lifecycle: waiting for complete inputs, started, diverged, reset.
+
+Every wheel's estimator state is a row of one array (:class:`tirevs.engine.kernel.Bank`),
+stepped by one compiled call per frame (the wheels share the truck, the estimator and its
+gains); :class:`WheelSet` starts a wheel from its first complete inputs (or a checkpoint),
+stops it when it diverges, and says why its estimate is (not) valid.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+
+from tirevs.config import ServiceConfig, WheelConfig
+from tirevs.datatypes import NAN, Sample
+from tirevs.engine import kernel
+from tirevs.engine.admission import Admission
+from tirevs.engine.checkpoint import WheelCheckpoint
+from tirevs.engine.report import Reason
+from tirevs.engine.stats import EngineStats
+from tirevs.engine.warning import UnderInflationMonitor
+from tirevs.estimators import Estimator, InitialGuess, make_estimator
+from tirevs.j1939.ids import INPUT_PGNS, PGN_EEC1, PGN_ETC2
+from tirevs.ratelimit import RateLimitedLog
+
+log = logging.getLogger("tirevs.engine.engine")
+
+#: at most one log line per this much bus time for clock jumps, and per wheel for resets
+EVENT_LOG_PERIOD_S = 10.0
+
+
+class Wheel:
+    """Configuration, estimator, warning monitor and publication state of one wheel."""
+
+    __slots__ = ("cfg", "est", "monitor", "route", "speed_pgn", "started", "counter",
+                 "diverged_at", "next_tire", "published_valid", "resume", "index")
+
+    def __init__(self, index: int, cfg: WheelConfig, est: Estimator,
+                 monitor: UnderInflationMonitor, route: np.void) -> None:
+        self.index = index
+        self.cfg = cfg
+        self.est = est
+        self.monitor = monitor
+        self.route = route  # the kernel's record of this wheel (its omega and its time)
+        self.speed_pgn = INPUT_PGNS[cfg.speed_signal.split(".")[0]]
+        self.started = False
+        self.counter = 0
+        self.diverged_at = -math.inf
+        self.next_tire = -math.inf
+        self.published_valid = False
+        self.resume: WheelCheckpoint | None = None
+
+    @property
+    def omega(self) -> float:
+        return float(self.route["omega"])
+
+    @property
+    def t_omega(self) -> float:
+        return float(self.route["t_omega"])
+
+
+class WheelSet:
+    """The wheels, their estimators in one :class:`~tirevs.engine.kernel.Bank`, and their
+    lifecycle."""
+
+    def __init__(self, config: ServiceConfig, admission: Admission, stats: EngineStats) -> None:
+        self.config = config
+        self.inputs = admission
+        self.stats = stats
+        params = config.truck_params()
+        p_nom_kpa = params.nominal_pressure_bar * 100.0
+        self.wheels: list[Wheel] = []
+        for i, w in enumerate(config.wheels):
+            est = make_estimator(config.estimator.name, params, config.estimator.gains,
+                                 t_ambient_degc=config.estimator.ambient_temperature_degc)
+            mon = UnderInflationMonitor(config.warning, w.reference_pressure_kpa or p_nom_kpa,
+                                        config.estimator.ambient_temperature_degc)
+            self.wheels.append(Wheel(i, w, est, mon, admission.state.wheels[i]))
+        first = self.wheels[0].est
+        n = len(self.wheels)
+        states = np.zeros((n, first.n_state))
+        for wh in self.wheels:
+            wh.est.bind(states[wh.index])
+        step, _, prm, gains = first.kernel()
+        if step not in kernel.KIND_OF_STEP:
+            raise ValueError(f"estimator {config.estimator.name!r} has no compiled path")
+        self.kind = kernel.KIND_OF_STEP[step]
+        self.bank = kernel.Bank(states, prm, gains, np.full((3, n), NAN),
+                                np.zeros(n, dtype=np.bool_))
+        self.waiting: list[Wheel] = list(self.wheels)  # not started yet (or again)
+        admission.clock["waiting"] = len(self.waiting)
+        self._log_reset = [RateLimitedLog(log, logging.WARNING, EVENT_LOG_PERIOD_S)
+                           for _ in self.wheels]
+
+    def apply(self, t_s: float) -> None:
+        """Apply the measurements in ``bank.meas`` (rows v, omega, u; nan = not in this
+        frame) to every running wheel in one compiled call, and start the wheels that wait
+        for their first complete inputs (the Python path's; the compiled path steps the
+        wheels itself)."""
+        active = self.bank.active
+        waiting = self.waiting
+        if waiting:
+            started = [wh for wh in waiting if self._start(wh, t_s)]
+            for wh in started:
+                waiting.remove(wh)
+                active[wh.index] = False  # it has had this frame's measurements
+            self.inputs.clock["waiting"] = len(waiting)
+            n, bad = kernel.step_rows(self.kind, self.bank, t_s)
+            for wh in started:
+                active[wh.index] = True
+        else:
+            n, bad = kernel.step_rows(self.kind, self.bank, t_s)
+        self.stats.count("samples", n)
+        if bad:
+            self.diverged(t_s)
+
+    def diverged(self, t_s: float) -> None:
+        """Stop and flag the wheels the last step took out of the physical region."""
+        for wh in self.wheels:
+            if wh.started and not self.bank.active[wh.index]:
+                self.stop(wh)
+                self.stats.resets += 1
+                wh.diverged_at = t_s
+                x = wh.est.state
+                self._log_reset[wh.index](
+                    t_s, "wheel %s: estimator diverged at t=%.3f s (P=%g bar, T=%g degC); "
+                    "reset", wh.cfg.name, t_s, x[3], x[2])
+
+    def stop(self, wh: Wheel) -> None:
+        """The wheel waits for its next complete inputs to start again."""
+        wh.started = False
+        self.bank.active[wh.index] = False
+        if wh not in self.waiting:
+            self.waiting.append(wh)
+        self.inputs.clock["waiting"] = len(self.waiting)
+
+    def _start(self, wh: Wheel, t_s: float) -> bool:
+        """Start a wheel's estimator from the first complete set of inputs: the measured
+        speeds, and a checkpoint's temperature and pressure or else the ambient temperature
+        and the reference pressure."""
+        v = self.inputs.input("v")
+        u = self.inputs.wheel_torque()
+        if not (v == v and wh.omega == wh.omega and u == u):
+            return False
+        ck = wh.resume
+        wh.resume = None  # a checkpoint seeds one start only, not a reset after divergence
+        if ck is not None:
+            wh.est.reset(InitialGuess(v, wh.omega, ck.temperature_degc, ck.pressure_bar),
+                         sd_temperature_degc=ck.sd_temperature_degc or None,
+                         sd_pressure_bar=ck.sd_pressure_bar or None)
+        else:
+            wh.est.reset(InitialGuess(v, wh.omega,
+                                      self.config.estimator.ambient_temperature_degc,
+                                      wh.monitor.reference_kpa / 100.0))
+        wh.est.update(Sample(t_s, v, wh.omega, u))
+        wh.started = True
+        self.bank.active[wh.index] = True
+        self.stats.count("samples")
+        return True
+
+    def reason(self, wh: Wheel, now: float) -> Reason:
+        """Why the wheel's estimate is (not) valid at bus time ``now``."""
+        if now - wh.diverged_at < 1.0:
+            return Reason.DIVERGED
+        if not wh.started:
+            return Reason.WAITING
+        stale, inputs = self.inputs.stale_s, self.inputs
+        if now - wh.t_omega > stale[wh.speed_pgn]:
+            return Reason.WHEEL_SPEED_STALE
+        if now - inputs.input("t_v") > stale[inputs.v_pgn]:
+            return Reason.VEHICLE_SPEED_STALE
+        if now - inputs.input("t_torque") > stale[PGN_EEC1]:
+            return Reason.TORQUE_STALE
+        if now - inputs.input("t_gear") > stale[PGN_ETC2]:
+            return Reason.GEAR_STALE
+        return Reason.OK
