@@ -345,3 +345,29 @@ def test_batches_equal_frame_by_frame(paper_scenario, config, seed):
     np.testing.assert_array_equal(many.wheels.bank.states, one.wheels.bank.states)
     st = one.stats
     assert st.resets > 0 and st.time_jumps > 0 and st.rejected["FOREIGN_SOURCE"] > 0
+
+
+def test_reconfigure_takes_the_reloadable_parts(paper_scenario, config):
+    """Engine.reconfigure gives a running engine what a reload may change: it then sends as
+    an engine built on the new configuration would, and keeps its estimator states."""
+    frames = frames_from_sim(simulate(short(paper_scenario, duration_s=20.0, period_s=0.02)))
+    split = len(frames) // 2
+    faster = dataclasses.replace(
+        config, output=dataclasses.replace(config.output, estimate_rate_hz=20.0,
+                                           max_frames_per_s=500.0),
+        warning=dataclasses.replace(config.warning, under_fraction=0.3))
+    running = Engine(config)
+    _replay(running, frames[:split])
+    x_before = running.wheels.wheels[0].est.state
+    running.reconfigure(faster)
+    assert running.config is faster and running.next_poll_s == -np.inf
+    np.testing.assert_array_equal(running.wheels.wheels[0].est.state, x_before)
+    fresh = Engine(faster)
+    assert running.publisher.bucket.rate == fresh.publisher.bucket.rate == 500.0
+    assert running.publisher.bucket.burst == fresh.publisher.bucket.burst
+    assert all(wh.monitor.config is faster.warning for wh in running.wheels.wheels)
+    sent = _replay(running, frames[split:])
+    span = frames[-1][0] - frames[split][0]
+    n_est = sum(1 for f in sent if f.kind == "estimate")
+    n_wheels = len(config.wheels)
+    assert n_est == pytest.approx(20.0 * span * n_wheels, rel=0.05)

@@ -119,11 +119,6 @@ class AddressClaimer:
         if self.state is ClaimState.CLAIMING and t_s - self._claimed_at >= CLAIM_WAIT_S:
             self.state = ClaimState.CLAIMED
 
-    def handles(self, arbitration_id: int) -> bool:
-        """Whether a received identifier is an address claim or a request."""
-        pf = arbitration_id >> 16 & 0xFF
-        return pf in (PGN_ADDRESS_CLAIMED >> 8, PGN_REQUEST >> 8)
-
     def on_frame(self, arbitration_id: int, data: bytes, t_s: float) -> list[tuple[int, bytes]]:
         """Handle a received frame; return the frames to send in answer."""
         pf = arbitration_id >> 16 & 0xFF
