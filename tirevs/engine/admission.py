@@ -157,10 +157,10 @@ class Admission:
         counted under ``stats.rejected``); ``on_time_jump(t_s)`` when it confirms a clock
         step (the frame is then checked again). docs/architecture-engine.md lists the
         checks (BAD_TIMESTAMP, FOREIGN_SOURCE, TIME_OUTLIER, DUPLICATE, BURST)."""
-        verdict = kernel.admit(self.state, slot, arbitration_id, t_s, payload, length)
+        verdict = kernel.admit(*self.state, slot, arbitration_id, t_s, payload, length)
         if verdict == Verdict.JUMP:
             on_time_jump(t_s)
-            verdict = kernel.admit(self.state, slot, arbitration_id, t_s, payload, length)
+            verdict = kernel.admit(*self.state, slot, arbitration_id, t_s, payload, length)
         self.log_sender_change(t_s)
         return verdict == Verdict.ADMIT
 

@@ -93,12 +93,12 @@ class Engine:
         bank = self.wheels.bank
         bank = kernel.Bank(bank.states.copy(), bank.params, bank.gains, bank.meas.copy(),
                            np.zeros_like(bank.active))
-        kernel.admit(state, 0, 0x18FEF100, 0.0, np.uint64(0), 8)
-        kernel.step_rows(self.wheels.kind, bank, 0.0)
-        kernel.route(state, bank.meas, 0, 0.0, np.uint64(0))
-        kernel.count_na(state, 0, np.uint64(0))
+        kernel.admit(*state, 0, 0x18FEF100, 0.0, np.uint64(0), 8)
+        kernel.step_rows(self.wheels.kind, *bank, 0.0)
+        kernel.route(*state, bank.meas, 0, 0.0, np.uint64(0))
+        kernel.count_na(*state, 0, np.uint64(0))
         empty = kernel.Frames(*(a[:0] for a in self._one))
-        kernel.ingest(self.wheels.kind, bank, state, empty, 0, math.inf, math.inf)
+        kernel.ingest(self.wheels.kind, *bank, *state, *empty, 0, math.inf, math.inf)
 
     # ------------------------------------------------------------------ inputs
     def on_frame(self, arbitration_id: int, data: bytes, t_s: float,
@@ -128,15 +128,15 @@ class Engine:
         see ``next_poll_s``) or ``Stop.IDLE`` (frame ``k`` comes more than ``idle_s``
         after :attr:`bus_time_s`; it is not processed yet, and the next call starting at
         ``k`` processes it)."""
-        frames = kernel.Frames(t, arb, length, payload)
         inputs, wheels = self.inputs, self.wheels
         n = t.shape[0]
         check_idle = False
         while k < n:
             if check_idle and t[k] > inputs.clock["last_t"] + idle_s:
                 return k, Stop.IDLE
-            k, why = kernel.ingest(wheels.kind, wheels.bank, inputs.state, frames, k,
-                                   self.publisher.next_poll_s if polls else math.inf, idle_s)
+            k, why = kernel.ingest(wheels.kind, *wheels.bank, *inputs.state, t, arb, length,
+                                   payload, k, self.publisher.next_poll_s if polls else math.inf,
+                                   idle_s)
             if k:
                 inputs.log_sender_change(float(t[k - 1]))
             if why == Stop.DONE or why == Stop.POLL or why == Stop.IDLE:
@@ -185,10 +185,10 @@ class Engine:
         if not inputs.admit(arbitration_id, payload, min(len(data), 8), t_s, slot,
                             self._time_jump):
             return
-        st.count("na_values", kernel.count_na(inputs.state, slot, payload))
+        st.count("na_values", kernel.count_na(*inputs.state, slot, payload))
         if inputs.state.slots[slot]["role"] == Role.PYTHON:
             self._route_record(rec, t_s)
-        elif kernel.route(inputs.state, self.wheels.bank.meas, slot, t_s, payload):
+        elif kernel.route(*inputs.state, self.wheels.bank.meas, slot, t_s, payload):
             self.wheels.apply(t_s)
 
     def _route_record(self, rec: InputFrame, t_s: float) -> None:

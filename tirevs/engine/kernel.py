@@ -126,6 +126,11 @@ COUNTS = np.dtype([(name, np.int64) for name in (
     "frames", "decoded", "na_values", "samples", "out_of_order", "sender_changes",
     *REJECTED)])
 
+# The compiled functions take these named structures; numba's dispatcher types a
+# namedtuple of record arrays slowly (tens of microseconds a call), so the entry points
+# Python calls (at the end of this module) take their fields flat, ``f(*state, ...)``, and
+# rebuild the structures inside.
+
 #: the per-frame state
 KernelState = namedtuple("KernelState", "clock slots fields wheels counts")
 #: the wheels' estimators (same kind, truck and gains): a state row per wheel, and the
@@ -158,7 +163,7 @@ def new_state(n_slots: int, n_fields: int, n_wheels: int) -> KernelState:
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def step_rows(kind, bank, t):
+def _step_rows(kind, bank, t):
     """Step the wheels with ``bank.active[i]`` that have a measurement in column ``i`` of
     ``bank.meas``; clear ``active[i]`` where the state left the physical region. Returns
     ``(stepped, diverged)``."""
@@ -220,7 +225,7 @@ def _record_presence(slot, t):
 
 
 @njit(cache=True)
-def admit(state, k_slot, arb, t, payload, length):
+def _admit(state, k_slot, arb, t, payload, length):
     """The admission checks of one decoded input frame (see ``Engine._admit``): ADMIT (its
     slot's last frame and presence updated, ``decoded`` counted), REJECT (counted) or JUMP
     (it confirms a clock step: nothing changed; the engine restarts the estimators and
@@ -277,7 +282,7 @@ def raw_field(payload, field):
 
 
 @njit(cache=True)
-def count_na(state, k_slot, payload):
+def _count_na(state, k_slot, payload):
     """How many of the fields the estimators use are not available (or error) in a slot's
     payload (``na_values``)."""
     slot = state.slots[k_slot]
@@ -289,7 +294,7 @@ def count_na(state, k_slot, payload):
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def route(state, meas, k_slot, t, payload):
+def _route(state, meas, k_slot, t, payload):
     """Decode an admitted frame of a slot whose role the kernel knows (not Role.PYTHON) into
     the inputs and the measurements ``meas`` (rows v, omega, u; nan = none). Returns
     whether the wheels have a measurement to step with."""
@@ -353,7 +358,7 @@ def find_slot(slots, arb):
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def ingest(kind, bank, state, frames, k0, poll_at, idle_s):
+def _ingest(kind, bank, state, frames, k0, poll_at, idle_s):
     """Process the ordinary 29-bit data frames ``k0, k0+1, ...`` until one needs the
     engine's Python or the caller's attention. Returns ``(k, Stop)``.
 
@@ -379,18 +384,56 @@ def ingest(kind, bank, state, frames, k0, poll_at, idle_s):
             return k, Stop.PYTHON
         payload = frames.payload[k]
         counts.frames += 1
-        verdict = admit(state, k_slot, arb, t, payload, length)
+        verdict = _admit(state, k_slot, arb, t, payload, length)
         if verdict == Verdict.JUMP:
             counts.frames -= 1  # the engine takes it from here
             return k, Stop.TIME_JUMP
         k += 1
         if verdict == Verdict.ADMIT:
-            counts.na_values += count_na(state, k_slot, payload)
-            if route(state, bank.meas, k_slot, t, payload):
-                stepped, bad = step_rows(kind, bank, t)
+            counts.na_values += _count_na(state, k_slot, payload)
+            if _route(state, bank.meas, k_slot, t, payload):
+                stepped, bad = _step_rows(kind, bank, t)
                 counts.samples += stepped
                 if bad:
                     return k, Stop.DIVERGED
         if t >= poll_at or t < poll_at - clock.poll_clock_back_s:
             return k, Stop.POLL
     return k, Stop.DONE
+
+
+# ---------------------------------------------------------------- entry points for Python
+# Each takes the fields of its structures flat, in the structures' order:
+# ``ingest(kind, *bank, *state, *frames, k0, poll_at, idle_s)``.
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def ingest(kind, states, params, gains, meas, active, clock, slots, fields, wheels, counts,
+           t, arbitration_id, length, payload, k0, poll_at, idle_s):
+    """:func:`_ingest`: process ordinary 29-bit data frames from ``k0``; ``(k, Stop)``."""
+    return _ingest(kind, Bank(states, params, gains, meas, active),
+                   KernelState(clock, slots, fields, wheels, counts),
+                   Frames(t, arbitration_id, length, payload), k0, poll_at, idle_s)
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def step_rows(kind, states, params, gains, meas, active, t):
+    """:func:`_step_rows` (``(stepped, diverged)``)."""
+    return _step_rows(kind, Bank(states, params, gains, meas, active), t)
+
+
+@njit(cache=True)
+def admit(clock, slots, fields, wheels, counts, k_slot, arb, t, payload, length):
+    """:func:`_admit` (a :class:`Verdict`)."""
+    return _admit(KernelState(clock, slots, fields, wheels, counts), k_slot, arb, t, payload,
+                  length)
+
+
+@njit(cache=True)
+def count_na(clock, slots, fields, wheels, counts, k_slot, payload):
+    """:func:`_count_na`."""
+    return _count_na(KernelState(clock, slots, fields, wheels, counts), k_slot, payload)
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def route(clock, slots, fields, wheels, counts, meas, k_slot, t, payload):
+    """:func:`_route` (whether the wheels have a measurement to step with)."""
+    return _route(KernelState(clock, slots, fields, wheels, counts), meas, k_slot, t, payload)

@@ -86,7 +86,7 @@ class WheelSet:
         step, _, prm, gains = first.kernel()
         if step not in kernel.KIND_OF_STEP:
             raise ValueError(f"estimator {config.estimator.name!r} has no compiled path")
-        self.kind = kernel.KIND_OF_STEP[step]
+        self.kind = int(kernel.KIND_OF_STEP[step])  # an IntEnum argument is slow to dispatch
         self.bank = kernel.Bank(states, prm, gains, np.full((3, n), NAN),
                                 np.zeros(n, dtype=np.bool_))
         self.waiting: list[Wheel] = list(self.wheels)  # not started yet (or again)
@@ -107,11 +107,11 @@ class WheelSet:
                 waiting.remove(wh)
                 active[wh.index] = False  # it has had this frame's measurements
             self.inputs.clock["waiting"] = len(waiting)
-            n, bad = kernel.step_rows(self.kind, self.bank, t_s)
+            n, bad = kernel.step_rows(self.kind, *self.bank, t_s)
             for wh in started:
                 active[wh.index] = True
         else:
-            n, bad = kernel.step_rows(self.kind, self.bank, t_s)
+            n, bad = kernel.step_rows(self.kind, *self.bank, t_s)
         self.stats.count("samples", n)
         if bad:
             self.diverged(t_s)
