@@ -155,8 +155,25 @@ class Admission:
               slot: int, on_time_jump: Callable[[float], None]) -> bool:
         """Checks of a decoded input frame before it is used: False if it is dropped (and
         counted under ``stats.rejected``); ``on_time_jump(t_s)`` when it confirms a clock
-        step (the frame is then checked again). docs/architecture-engine.md lists the
-        checks (BAD_TIMESTAMP, FOREIGN_SOURCE, TIME_OUTLIER, DUPLICATE, BURST)."""
+        step (the frame is then checked again). The checks are the compiled path's
+        (:func:`tirevs.engine.kernel.admit`), the same for every frame:
+
+        * BAD_TIMESTAMP: a time stamp that is not finite.
+        * FOREIGN_SOURCE: J1939 lets several ECUs send one PGN (and a faulty or hostile node
+          can send any), so each input PGN follows one sender: the first heard, or the one
+          ``input_sources`` pins. Another sender's frames are dropped while that one is live;
+          once it has been silent for the message's stale time, the next sender is followed
+          (counted in ``sender_changes``, logged).
+        * TIME_OUTLIER: a frame more than TIME_BACK_TOLERANCE_S before the bus clock or
+          GAP_RESEED_S after it. One such frame alone is a stray stamp and is dropped; when a
+          second agrees with it (within JUMP_AGREE_S), the clock stepped or the inputs
+          resumed after a gap: the estimators restart there (``time_jumps``) and that frame
+          is used. Frames stamped slightly back are used as ``out_of_order`` (the estimators
+          skip samples older than their time).
+        * DUPLICATE / BURST: a sender repeats a message far faster than its period only when
+          something is wrong (a bridged duplicate, a babbling node, a fuzzer): such frames
+          would count one measurement many times.
+        """
         verdict = kernel.admit(*self.state, slot, arbitration_id, t_s, payload, length)
         if verdict == Verdict.JUMP:
             on_time_jump(t_s)

@@ -128,6 +128,81 @@ def _noise_variance(s, slot, rel_std_min, tau, dt, innov, prior_var, y):
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def _predict(x, cov, u, dt_total, prm, g):
+    """Prediction over ``dt_total`` [s]: the state x by (14) in explicit Euler substeps,
+    the covariance P by ``F P F' + Q dt`` with ``F = (I + A h)^n``."""
+    a = np.empty((4, 4))
+    tmp = np.empty((4, 4))
+    # the Jacobian at the start of the interval serves all its substeps: the state is
+    # integrated with the full model at every substep, the covariance with
+    # F = (I + A h)^n (by repeated squaring) and the process noise Q dt
+    f0 = _jacobian(x, u, g[GAIN.t_ambient_degc], prm, a)
+    # explicit Euler is stable for h |lambda| < 2; the wheel's slip mode (lambda about
+    # d omega_dot / d omega, -420 1/s at 50 km/h, growing as 1/omega towards
+    # standstill) sets the substep, never longer than h_max
+    h_lim = g[GAIN.h_max_s]
+    stiff = abs(a[1, 1]) + abs(a[0, 0])
+    if stiff * h_lim > 1.0:
+        h_lim = 1.0 / stiff
+    n = int(math.ceil(dt_total / h_lim - 1e-9))
+    if n < 1:
+        n = 1
+    h = dt_total / n
+    for i in range(4):
+        for j in range(4):
+            a[i, j] *= h
+        a[i, i] += 1.0
+    if n > 1:
+        f = np.eye(4)
+        m = n
+        while True:
+            if m & 1:
+                _matmul(f, a, tmp)
+                f[:, :] = tmp
+            m >>= 1
+            if m == 0:
+                break
+            _matmul(a, a, tmp)
+            a[:, :] = tmp
+        a[:, :] = f
+    for k in range(n):
+        if k > 0:
+            f0 = model.derivatives(x[0], x[1], x[2], x[3], u, g[GAIN.t_ambient_degc], prm)
+        x[0] += h * f0[0]
+        x[1] += h * f0[1]
+        x[2] += h * f0[2]
+    # cov = F cov F^T + Q dt
+    _matmul(a, cov, tmp)
+    _matmul_transposed(tmp, a, cov)
+    cov[0, 0] += g[GAIN.q_v] * dt_total
+    cov[1, 1] += g[GAIN.q_omega] * dt_total
+    cov[2, 2] += g[GAIN.q_temperature] * dt_total
+    cov[3, 3] += g[GAIN.q_pressure] * dt_total
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def _detect_jump(s, cov, g, t_new, nu):
+    """The pressure-jump detector, on the normalised omega innovation ``nu``.
+
+    A persistent bias of the omega innovation means the radius moved; the detector's
+    filter runs on the omega samples' own spacing (another input's sample just before would
+    otherwise shrink the threshold to nothing). Past the threshold it re-opens the pressure
+    variance.
+    """
+    dt_w = t_new - s[STATE.t_omega]
+    s[STATE.t_omega] = t_new
+    if dt_w > 0.0 and dt_w < 10.0 * g[GAIN.jump_tau_s]:
+        alpha = dt_w / (g[GAIN.jump_tau_s] + dt_w)
+        s[STATE.jump_stat] += alpha * (nu - s[STATE.jump_stat])
+        # normalise by the std of the filtered statistic under white innovations
+        thr = g[GAIN.jump_threshold] * math.sqrt(alpha / (2.0 - alpha))
+        if abs(s[STATE.jump_stat]) > thr and t_new - s[STATE.jump_last] > g[GAIN.jump_hold_s]:
+            cov[3, 3] += g[GAIN.jump_var_bar2]
+            s[STATE.jump_last] = t_new
+            s[STATE.jump_stat] = 0.0
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def ekf_step(s, prm, g, t_new, v_m, w_m, u_m):
     """Advance the EKF to ``t_new`` and apply the sample's measurements.
 
@@ -144,54 +219,8 @@ def ekf_step(s, prm, g, t_new, v_m, w_m, u_m):
     x = s[HEAD.x:HEAD.x + 4]
     cov = s[STATE.cov:STATE.cov + 16].reshape((4, 4))
     u = s[HEAD.u]
-    a = np.empty((4, 4))
-    tmp = np.empty((4, 4))
     if dt_total > 0.0 and not math.isnan(u):
-        # the Jacobian at the start of the interval serves all its substeps: the state is
-        # integrated with the full model at every substep, the covariance with
-        # F = (I + A h)^n (by repeated squaring) and the process noise Q dt
-        f0 = _jacobian(x, u, g[GAIN.t_ambient_degc], prm, a)
-        # explicit Euler is stable for h |lambda| < 2; the wheel's slip mode (lambda about
-        # d omega_dot / d omega, -420 1/s at 50 km/h, growing as 1/omega towards
-        # standstill) sets the substep, never longer than h_max
-        h_lim = g[GAIN.h_max_s]
-        stiff = abs(a[1, 1]) + abs(a[0, 0])
-        if stiff * h_lim > 1.0:
-            h_lim = 1.0 / stiff
-        n = int(math.ceil(dt_total / h_lim - 1e-9))
-        if n < 1:
-            n = 1
-        h = dt_total / n
-        for i in range(4):
-            for j in range(4):
-                a[i, j] *= h
-            a[i, i] += 1.0
-        if n > 1:
-            f = np.eye(4)
-            m = n
-            while True:
-                if m & 1:
-                    _matmul(f, a, tmp)
-                    f[:, :] = tmp
-                m >>= 1
-                if m == 0:
-                    break
-                _matmul(a, a, tmp)
-                a[:, :] = tmp
-            a[:, :] = f
-        for k in range(n):
-            if k > 0:
-                f0 = model.derivatives(x[0], x[1], x[2], x[3], u, g[GAIN.t_ambient_degc], prm)
-            x[0] += h * f0[0]
-            x[1] += h * f0[1]
-            x[2] += h * f0[2]
-        # cov = F cov F^T + Q dt
-        _matmul(a, cov, tmp)
-        _matmul_transposed(tmp, a, cov)
-        cov[0, 0] += g[GAIN.q_v] * dt_total
-        cov[1, 1] += g[GAIN.q_omega] * dt_total
-        cov[2, 2] += g[GAIN.q_temperature] * dt_total
-        cov[3, 3] += g[GAIN.q_pressure] * dt_total
+        _predict(x, cov, u, dt_total, prm, g)
     s[HEAD.t] = t_new
     if not math.isnan(v_m):
         rv = _noise_variance(s, STATE.rel_var_v, g[GAIN.meas_rel_std_v],
@@ -201,20 +230,7 @@ def ekf_step(s, prm, g, t_new, v_m, w_m, u_m):
         rw = _noise_variance(s, STATE.rel_var_omega, g[GAIN.meas_rel_std_omega],
                              g[GAIN.adaptive_noise_tau_s], dt_total, w_m - x[1], cov[1, 1], w_m)
         nu = _scalar_update(x, cov, 1, w_m, rw)
-        # jump detector: a persistent bias of the omega innovation means the radius moved;
-        # its filter runs on the omega samples' own spacing (another input's sample just
-        # before would otherwise shrink the threshold to nothing)
-        dt_w = t_new - s[STATE.t_omega]
-        s[STATE.t_omega] = t_new
-        if dt_w > 0.0 and dt_w < 10.0 * g[GAIN.jump_tau_s]:
-            alpha = dt_w / (g[GAIN.jump_tau_s] + dt_w)
-            s[STATE.jump_stat] += alpha * (nu - s[STATE.jump_stat])
-            # normalise by the std of the filtered statistic under white innovations
-            thr = g[GAIN.jump_threshold] * math.sqrt(alpha / (2.0 - alpha))
-            if abs(s[STATE.jump_stat]) > thr and t_new - s[STATE.jump_last] > g[GAIN.jump_hold_s]:
-                cov[3, 3] += g[GAIN.jump_var_bar2]
-                s[STATE.jump_last] = t_new
-                s[STATE.jump_stat] = 0.0
+        _detect_jump(s, cov, g, t_new, nu)
     if x[3] < g[GAIN.pressure_min_bar]:
         x[3] = g[GAIN.pressure_min_bar]
     elif x[3] > g[GAIN.pressure_max_bar]:

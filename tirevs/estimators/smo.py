@@ -134,6 +134,46 @@ def _noise_update(s, x, i1, i2, ivar, icnt, dt, tau):
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def _track_noise(s, g, dt_total, v_m, w_m):
+    """The noise estimator's update from a sample's fresh measurements (nan = none), and
+    the mean sampling period."""
+    if not math.isnan(v_m):
+        _noise_update(s, v_m, STATE.v_prev1, STATE.v_prev2, STATE.var_v, STATE.n_v,
+                      dt_total, g[GAIN.noise_tau_s])
+    if not math.isnan(w_m):
+        _noise_update(s, w_m, STATE.w_prev1, STATE.w_prev2, STATE.var_w, STATE.n_w,
+                      dt_total, g[GAIN.noise_tau_s])
+    if dt_total > 0.0:
+        if s[STATE.period] == 0.0:
+            s[STATE.period] = dt_total
+        else:
+            s[STATE.period] += 0.01 * (dt_total - s[STATE.period])
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def _layer_widths(s, g):
+    """The widths ``(phi1, phi4)`` of the temperature layer and the pressure reaching band.
+
+    With the noise estimate on, a boundary layer is never narrower than ``noise_sigmas``
+    standard deviations of its argument: the speed error after the EOI filter, the pressure
+    residual after the reaching filter; the configured widths are floors.
+    """
+    phi1 = g[GAIN.phi1_mps]
+    phi4 = g[GAIN.reach_phi_radps]
+    if g[GAIN.noise_sigmas] > 0.0 and s[STATE.n_v] > _NOISE_MIN_SAMPLES \
+            and s[STATE.n_w] > _NOISE_MIN_SAMPLES:
+        ts = s[STATE.period]
+        b1 = g[GAIN.noise_sigmas] * math.sqrt(s[STATE.var_v] * ts / (2.0 * g[GAIN.eoi_tau_s] + ts))
+        if b1 > phi1:
+            phi1 = b1
+        b4 = g[GAIN.noise_sigmas] * math.sqrt(
+            s[STATE.var_w] * ts / (2.0 * g[GAIN.reach_tau_s] + ts))
+        if b4 > phi4:
+            phi4 = b4
+    return phi1, phi4
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def smo_step(s, prm, g, t_new, v_m, w_m, u_m):
     """Advance the sliding-mode observer (18) to ``t_new`` (explicit Euler substeps).
 
@@ -149,17 +189,7 @@ def smo_step(s, prm, g, t_new, v_m, w_m, u_m):
     if dt_total < 0.0:
         return
     if g[GAIN.noise_sigmas] > 0.0 and (dt_total > 0.0 or s[STATE.n_w] == 0.0):
-        if not math.isnan(v_m):
-            _noise_update(s, v_m, STATE.v_prev1, STATE.v_prev2, STATE.var_v, STATE.n_v,
-                          dt_total, g[GAIN.noise_tau_s])
-        if not math.isnan(w_m):
-            _noise_update(s, w_m, STATE.w_prev1, STATE.w_prev2, STATE.var_w, STATE.n_w,
-                          dt_total, g[GAIN.noise_tau_s])
-        if dt_total > 0.0:
-            if s[STATE.period] == 0.0:
-                s[STATE.period] = dt_total
-            else:
-                s[STATE.period] += 0.01 * (dt_total - s[STATE.period])
+        _track_noise(s, g, dt_total, v_m, w_m)
     if dt_total == 0.0:
         return
     if math.isnan(s[HEAD.u]) or math.isnan(s[HEAD.v_meas]) or math.isnan(s[HEAD.omega_meas]):
@@ -188,21 +218,8 @@ def smo_step(s, prm, g, t_new, v_m, w_m, u_m):
     l3 = g[GAIN.l3_degc_per_s]
     l4 = g[GAIN.l4_bar_per_s]
     k4 = g[GAIN.reach_gain] if l4 >= 0.0 else -g[GAIN.reach_gain]
-    phi1 = g[GAIN.phi1_mps]
     phi2 = g[GAIN.phi2_radps]
-    phi4 = g[GAIN.reach_phi_radps]
-    if g[GAIN.noise_sigmas] > 0.0 and s[STATE.n_v] > _NOISE_MIN_SAMPLES \
-            and s[STATE.n_w] > _NOISE_MIN_SAMPLES:
-        # a boundary layer never narrower than nsig standard deviations of its argument: the
-        # speed error after the EOI filter, the pressure residual after the reaching filter
-        ts = s[STATE.period]
-        b1 = g[GAIN.noise_sigmas] * math.sqrt(s[STATE.var_v] * ts / (2.0 * g[GAIN.eoi_tau_s] + ts))
-        if b1 > phi1:
-            phi1 = b1
-        b4 = g[GAIN.noise_sigmas] * math.sqrt(
-            s[STATE.var_w] * ts / (2.0 * g[GAIN.reach_tau_s] + ts))
-        if b4 > phi4:
-            phi4 = b4
+    phi1, phi4 = _layer_widths(s, g)
     tk = s[HEAD.t] - s[STATE.t0]
     for _ in range(n):
         tk += h
