@@ -70,6 +70,8 @@ class Engine:
             if self.inputs.state.slots[self.inputs.slot_of[pgn]]["role"] == Role.PYTHON:
                 self._record_routes.setdefault(pgn, []).append((wh, fld))
         self._log_jump = RateLimitedLog(log, logging.WARNING, EVENT_LOG_PERIOD_S)
+        # the compiled loop's first arguments (kind, *bank, *state): the arrays never change
+        self._kernel_args = (self.wheels.kind, *self.wheels.bank, *self.inputs.state)
         # one frame for the daemon's calls
         self._one = kernel.Frames(np.zeros(1), np.zeros(1, dtype=np.uint32),
                                   np.zeros(1, dtype=np.uint8), np.zeros(1, dtype=np.uint64))
@@ -134,9 +136,8 @@ class Engine:
         while k < n:
             if check_idle and t[k] > inputs.clock["last_t"] + idle_s:
                 return k, Stop.IDLE
-            k, why = kernel.ingest(wheels.kind, *wheels.bank, *inputs.state, t, arb, length,
-                                   payload, k, self.publisher.next_poll_s if polls else math.inf,
-                                   idle_s)
+            k, why = kernel.ingest(*self._kernel_args, t, arb, length, payload, k,
+                                   self.publisher.next_poll_s if polls else math.inf, idle_s)
             if k:
                 inputs.log_sender_change(float(t[k - 1]))
             if why == Stop.DONE or why == Stop.POLL or why == Stop.IDLE:

@@ -63,17 +63,6 @@ def _matmul(a, b, out):
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def _matmul_transposed(a, b, out):
-    """``out = a @ b.T`` for 4 x 4 matrices."""
-    for i in range(4):
-        for j in range(4):
-            acc = 0.0
-            for k in range(4):
-                acc += a[i, k] * b[j, k]
-            out[i, j] = acc
-
-
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def _scalar_update(x, cov, idx, y, r):
     """Kalman update with the scalar measurement ``y = x[idx] + noise(var r)``."""
     innov = y - x[idx]
@@ -173,7 +162,7 @@ def _predict(x, cov, u, dt_total, prm, g):
         x[2] += h * f0[2]
     # cov = F cov F^T + Q dt
     _matmul(a, cov, tmp)
-    _matmul_transposed(tmp, a, cov)
+    _matmul(tmp, a.T, cov)
     cov[0, 0] += g[GAIN.q_v] * dt_total
     cov[1, 1] += g[GAIN.q_omega] * dt_total
     cov[2, 2] += g[GAIN.q_temperature] * dt_total
