@@ -122,7 +122,8 @@ class Admission:
                 wheel["field"] = HrwFrame.VALUE_FIELDS.index(fld)
                 if self.state.slots[k]["role"] == Role.WHEELS:
                     self.state.slots[k]["used_fields"] |= 1 << int(wheel["field"])
-        self._sender_changes_logged = 0
+        #: the sender changes logged (``counts.sender_changes`` ahead of it: log them)
+        self.sender_changes_logged = 0
         self._sender_logged_at = -math.inf
 
     def _init_clock(self, config: ServiceConfig) -> None:
@@ -200,9 +201,9 @@ class Admission:
         """A log line (at most one per SENDER_LOG_PERIOD_S of bus time) when an input PGN
         follows a new sender."""
         n = int(self.state.counts[0]["sender_changes"])
-        if n == self._sender_changes_logged:
+        if n == self.sender_changes_logged:
             return
-        self._sender_changes_logged = n
+        self.sender_changes_logged = n
         if self._sender_logged_at <= t_s < self._sender_logged_at + SENDER_LOG_PERIOD_S:
             return
         self._sender_logged_at = t_s

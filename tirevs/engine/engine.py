@@ -36,6 +36,10 @@ __all__ = ["EVENT_LOG_PERIOD_S", "GAP_RESEED_S", "POLL_CLOCK_BACK_S", "Engine", 
 
 log = logging.getLogger(__name__)
 
+#: the kernel's stops the caller of :meth:`Engine.ingest` handles (plain ints: the check is
+#: on the per-frame path)
+_TO_CALLER = frozenset(int(s) for s in (Stop.DONE, Stop.POLL, Stop.IDLE))
+
 
 class Engine:
     """The per-frame estimation path for all monitored wheels.
@@ -75,6 +79,7 @@ class Engine:
         # one frame for the daemon's calls
         self._one = kernel.Frames(np.zeros(1), np.zeros(1, dtype=np.uint32),
                                   np.zeros(1, dtype=np.uint8), np.zeros(1, dtype=np.uint64))
+        self._one_call = (*self._kernel_args, *self._one, 0, math.inf, math.inf)
         self._load_compiled()
 
     def reconfigure(self, config: ServiceConfig) -> None:
@@ -113,50 +118,65 @@ class Engine:
             one.arbitration_id[0] = arbitration_id
             one.length[0] = len(data)
             one.payload[0] = int.from_bytes(data, "little")
-            self.ingest(one.t, one.arbitration_id, one.length, one.payload)
+            k, why = kernel.ingest(*self._one_call)
+            if why not in _TO_CALLER or self._sender_changed():
+                self._after_kernel(*one, k, why, False)
         else:
             self._python_frame(arbitration_id, data, t_s, is_extended, is_remote, is_error,
                                is_fd)
 
     def ingest(self, t: np.ndarray, arb: np.ndarray, length: np.ndarray,
                payload: np.ndarray, k: int = 0, *, polls: bool = False,
-               idle_s: float = math.inf) -> tuple[int, Stop]:
+               idle_s: float = math.inf) -> tuple[int, int]:
         """Process ordinary 29-bit data frames ``k, k+1, ...`` (arrays of time stamps,
         identifiers, data lengths and little-endian payloads, as ``on_frame`` would one by
         one) until all are done or, with ``polls``, the caller has to poll.
 
-        Returns ``(k, why)``: ``why`` is ``Stop.DONE`` (``k`` = the number of frames),
-        ``Stop.POLL`` (with ``polls``: after frame ``k - 1`` :meth:`poll` has frames due,
-        see ``next_poll_s``) or ``Stop.IDLE`` (frame ``k`` comes more than ``idle_s``
-        after :attr:`bus_time_s`; it is not processed yet, and the next call starting at
-        ``k`` processes it)."""
-        inputs, wheels = self.inputs, self.wheels
+        Returns ``(k, why)``, ``why`` a :class:`Stop` code: ``Stop.DONE`` (``k`` = the
+        number of frames), ``Stop.POLL`` (with ``polls``: after frame ``k - 1``
+        :meth:`poll` has frames due, see ``next_poll_s``) or ``Stop.IDLE`` (frame ``k``
+        comes more than ``idle_s`` after :attr:`bus_time_s`; it is not processed yet, and
+        the next call starting at ``k`` processes it)."""
+        clock = self.inputs.clock
         n = t.shape[0]
         check_idle = False
         while k < n:
-            if check_idle and t[k] > inputs.clock["last_t"] + idle_s:
+            if check_idle and t[k] > clock["last_t"] + idle_s:
                 return k, Stop.IDLE
             k, why = kernel.ingest(*self._kernel_args, t, arb, length, payload, k,
                                    self.publisher.next_poll_s if polls else math.inf, idle_s)
-            if k:
-                inputs.log_sender_change(float(t[k - 1]))
-            if why == Stop.DONE or why == Stop.POLL or why == Stop.IDLE:
+            k, why = self._after_kernel(t, arb, length, payload, k, why, polls)
+            if why is not None:
                 return k, why
-            if why == Stop.DIVERGED:
-                tk = float(t[k - 1])
-                wheels.diverged(tk)
-            else:  # frame k is the engine's Python's (a clock step, a wheel to start, EBC2)
-                tk = float(t[k])
-                if why == Stop.TIME_JUMP:
-                    self._time_jump(tk)
-                ln = int(length[k])
-                self._python_frame(int(arb[k]), int(payload[k]).to_bytes(ln, "little"), tk,
-                                   True, False, False, False)
-                k += 1
-            if polls and not self.next_poll_s - POLL_CLOCK_BACK_S <= tk < self.next_poll_s:
-                return k, Stop.POLL  # as after any frame
             check_idle = True
         return k, Stop.DONE
+
+    def _sender_changed(self) -> bool:
+        return self.stats.counts["sender_changes"] != self.inputs.sender_changes_logged
+
+    def _after_kernel(self, t: np.ndarray, arb: np.ndarray, length: np.ndarray,
+                      payload: np.ndarray, k: int, why: int, polls: bool
+                      ) -> tuple[int, int | None]:
+        """Where the compiled loop stopped at frame ``k`` for ``why``: what is Python's.
+        Returns ``(k, why)`` for :meth:`ingest` to return, or ``(k, None)`` to go on."""
+        if self._sender_changed():
+            self.inputs.log_sender_change(float(t[k - 1]))
+        if why in _TO_CALLER:
+            return k, why
+        if why == Stop.DIVERGED:
+            tk = float(t[k - 1])
+            self.wheels.diverged(tk)
+        else:  # frame k is the engine's Python's (a clock step, a wheel to start, EBC2)
+            tk = float(t[k])
+            if why == Stop.TIME_JUMP:
+                self._time_jump(tk)
+            ln = int(length[k])
+            self._python_frame(int(arb[k]), int(payload[k]).to_bytes(ln, "little"), tk,
+                               True, False, False, False)
+            k += 1
+        if polls and not self.next_poll_s - POLL_CLOCK_BACK_S <= tk < self.next_poll_s:
+            return k, Stop.POLL  # as after any frame
+        return k, None
 
     def _python_frame(self, arbitration_id: int, data: bytes, t_s: float, is_extended: bool,
                       is_remote: bool, is_error: bool, is_fd: bool) -> None:

@@ -408,10 +408,12 @@ def _ingest(kind, bank, state, frames, k0, poll_at, idle_s):
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def ingest(kind, states, params, gains, meas, active, clock, slots, fields, wheels, counts,
            t, arbitration_id, length, payload, k0, poll_at, idle_s):
-    """:func:`_ingest`: process ordinary 29-bit data frames from ``k0``; ``(k, Stop)``."""
-    return _ingest(kind, Bank(states, params, gains, meas, active),
-                   KernelState(clock, slots, fields, wheels, counts),
-                   Frames(t, arbitration_id, length, payload), k0, poll_at, idle_s)
+    """:func:`_ingest`: process ordinary 29-bit data frames from ``k0``; ``(k, why)``, why
+    the int of a :class:`Stop` (boxing an enum member costs a microsecond a call)."""
+    k, why = _ingest(kind, Bank(states, params, gains, meas, active),
+                     KernelState(clock, slots, fields, wheels, counts),
+                     Frames(t, arbitration_id, length, payload), k0, poll_at, idle_s)
+    return k, why.value
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
@@ -422,9 +424,9 @@ def step_rows(kind, states, params, gains, meas, active, t):
 
 @njit(cache=True)
 def admit(clock, slots, fields, wheels, counts, k_slot, arb, t, payload, length):
-    """:func:`_admit` (a :class:`Verdict`)."""
+    """:func:`_admit` (the int of a :class:`Verdict`)."""
     return _admit(KernelState(clock, slots, fields, wheels, counts), k_slot, arb, t, payload,
-                  length)
+                  length).value
 
 
 @njit(cache=True)
