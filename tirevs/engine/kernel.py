@@ -188,23 +188,30 @@ def _step_rows(kind, bank, t):
     return n, bad
 
 
+class Sender(enum.IntEnum):
+    """Who sent a frame, for the sender check of :func:`admit`."""
+
+    FOREIGN = 0   #: not the sender followed (dropped)
+    FOLLOWED = 1  #: the sender followed, the first heard, or it with another priority
+    TAKEOVER = 2  #: another sender, taking over from a silent one
+
+
 @njit(cache=True)
-def _follows_sender(clock, slot, counts, arb, t):
-    """The sender check of :func:`admit`: 1 if ``arb`` is the sender followed (or may be),
-    2 if it takes over from a silent one, 0 if it is foreign (counted)."""
+def _sender_of(clock, slot, counts, arb, t):
+    """Whether ``arb`` is the slot's sender (a :class:`Sender`); a foreign one is counted."""
     sender = slot.sender
     if sender == arb:
-        return 1
+        return Sender.FOLLOWED
     sa = arb & 0xFF
     if slot.pinned >= 0 and slot.pinned != sa:
         counts.foreign += 1
-        return 0
+        return Sender.FOREIGN
     if sender >= 0 and sender & 0xFF != sa:
         if slot.last_t - clock.tolerance_back_s <= t < slot.last_t + slot.stale_s:
             counts.foreign += 1  # the usual sender is live
-            return 0
-        return 2
-    return 1  # the first sender heard, or the same one with another priority
+            return Sender.FOREIGN
+        return Sender.TAKEOVER
+    return Sender.FOLLOWED
 
 
 @njit(cache=True)
@@ -236,8 +243,8 @@ def _admit(state, k_slot, arb, t, payload, length):
     if not t - t == 0.0:  # nan or infinite
         counts.bad_timestamp += 1
         return Verdict.REJECT
-    sender = _follows_sender(clock, slot, counts, arb, t)
-    if sender == 0:
+    sender = _sender_of(clock, slot, counts, arb, t)
+    if sender == Sender.FOREIGN:
         return Verdict.REJECT
     last = clock.last_t
     if (t > last + clock.gap_reseed_s and last > -np.inf) or t < last - clock.tolerance_back_s:
@@ -262,7 +269,7 @@ def _admit(state, k_slot, arb, t, payload, length):
         clock.last_t = t
         if clock.has_outlier and t > clock.outlier_last + clock.jump_forget_s:
             clock.has_outlier = False
-    if sender == 2:
+    if sender == Sender.TAKEOVER:
         counts.sender_changes += 1
     slot.sender = arb
     slot.last_t = t
