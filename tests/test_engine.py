@@ -158,7 +158,7 @@ def test_clock_steps_and_gaps_restart_from_the_slow_states(paper_scenario, confi
     eng = Engine(config)
     half = len(frames) // 2
     out = _replay(eng, frames[:half])
-    x_before = eng._wheels[0].est.state
+    x_before = eng.wheels.wheels[0].est.state
     # the sender's clock steps back by 100 s, later jumps ahead by an hour
     back = [(t - 100.0, a, d) for t, a, d in frames[half:]]
     out += _replay(eng, back[:len(back) // 2])
@@ -167,7 +167,7 @@ def test_clock_steps_and_gaps_restart_from_the_slow_states(paper_scenario, confi
     out += _replay(eng, ahead)
     assert __import__("time").perf_counter() - t0 < 5.0  # no hour-long integration
     assert eng.stats.time_jumps == 2 and eng.stats.resets == 0
-    x_after = eng._wheels[0].est.state
+    x_after = eng.wheels.wheels[0].est.state
     assert abs(x_after[2] - x_before[2]) < 2.0  # temperature carried over, not re-learnt
     est = [f for f in out if f.kind == "estimate"]
     assert est[-1].t_s > 3500.0 and est[-1].data[1:3] != b"\xff\xff"
@@ -342,6 +342,32 @@ def test_batches_equal_frame_by_frame(paper_scenario, config, seed):
     assert [(f.t_s, f.arbitration_id, f.data) for f in out_many] == \
         [(f.t_s, f.arbitration_id, f.data) for f in out_one]
     assert many.stats.as_dict() == one.stats.as_dict()
-    np.testing.assert_array_equal(many._states, one._states)
+    np.testing.assert_array_equal(many.wheels.bank.states, one.wheels.bank.states)
     st = one.stats
     assert st.resets > 0 and st.time_jumps > 0 and st.rejected["FOREIGN_SOURCE"] > 0
+
+
+def test_reconfigure_takes_the_reloadable_parts(paper_scenario, config):
+    """Engine.reconfigure gives a running engine what a reload may change: it then sends as
+    an engine built on the new configuration would, and keeps its estimator states."""
+    frames = frames_from_sim(simulate(short(paper_scenario, duration_s=20.0, period_s=0.02)))
+    split = len(frames) // 2
+    faster = dataclasses.replace(
+        config, output=dataclasses.replace(config.output, estimate_rate_hz=20.0,
+                                           max_frames_per_s=500.0),
+        warning=dataclasses.replace(config.warning, under_fraction=0.3))
+    running = Engine(config)
+    _replay(running, frames[:split])
+    x_before = running.wheels.wheels[0].est.state
+    running.reconfigure(faster)
+    assert running.config is faster and running.next_poll_s == -np.inf
+    np.testing.assert_array_equal(running.wheels.wheels[0].est.state, x_before)
+    fresh = Engine(faster)
+    assert running.publisher.bucket.rate == fresh.publisher.bucket.rate == 500.0
+    assert running.publisher.bucket.burst == fresh.publisher.bucket.burst
+    assert all(wh.monitor.config is faster.warning for wh in running.wheels.wheels)
+    sent = _replay(running, frames[split:])
+    span = frames[-1][0] - frames[split][0]
+    n_est = sum(1 for f in sent if f.kind == "estimate")
+    n_wheels = len(config.wheels)
+    assert n_est == pytest.approx(20.0 * span * n_wheels, rel=0.05)
