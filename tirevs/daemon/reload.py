@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import math
 from pathlib import Path
 from typing import Any
 
@@ -18,7 +17,7 @@ from tirevs.daemon.tuning import DAEMON_LOGGER
 from tirevs.engine.engine import Engine
 from tirevs.errors import TirevsError
 
-__all__ = ["RELOADABLE", "changed_keys", "reconfigure_engine", "reload_config"]
+__all__ = ["RELOADABLE", "changed_keys", "reload_config"]
 
 log = logging.getLogger(DAEMON_LOGGER)
 
@@ -39,26 +38,6 @@ def changed_keys(a: Any, b: Any, prefix: str = "") -> list[str]:
         key = f"{prefix}.{f.name}" if prefix else f.name
         out.extend(changed_keys(getattr(a, f.name), getattr(b, f.name), key))
     return out
-
-
-def reconfigure_engine(engine: Engine, config: ServiceConfig) -> None:
-    """Give a running engine the reloadable parts of ``config`` (:data:`RELOADABLE`).
-
-    The engine reads ``config.output.tire_period_s`` as it goes and each wheel's warning
-    monitor its ``config``; the estimate period and the token bucket are derived once in
-    ``Engine.__init__``, so they are taken from an engine built on the new configuration
-    (same codec; nothing of it is kept).
-
-    TODO(lead): this reaches into Engine's private attributes; it is replaced at the merge
-    by ``Engine.reconfigure(config)``, which does the same.
-    """
-    fresh = Engine(config, codec=engine.codec)
-    engine.config = config
-    engine._est_period = fresh._est_period  # noqa: SLF001
-    engine._bucket = fresh._bucket  # noqa: SLF001
-    for wheel in engine._wheels:  # noqa: SLF001
-        wheel.monitor.config = config.warning
-    engine.next_poll_s = -math.inf  # let the next poll see the new rates
 
 
 def reload_config(path: Path | None, running: ServiceConfig,
@@ -94,7 +73,7 @@ def reload_config(path: Path | None, running: ServiceConfig,
     result = running
     if applied:
         try:
-            reconfigure_engine(engine, reloaded)
+            engine.reconfigure(reloaded)
         except Exception:  # a reload must not stop the daemon
             log.exception("reload of %s failed; the running configuration is kept", path)
             return None
