@@ -14,9 +14,9 @@ Then it prints, in frames per second of the same file:
 
 * python-can: ``can.LogReader`` (``CanutilsLogReader``) merely iterating the file, the
   baseline;
-* tirevs reader: :func:`tirevs.logs.reader.open_log` iterating the file as tuples, and its
+* tirevs reader: :func:`tirevs.logs.open_log` iterating the file as tuples, and its
   ``batches()`` (the compiled reader replay uses: arrays per chunk);
-* tirevs replay: :func:`tirevs.replay.replay.replay` end to end (reader, engine, estimates CSV and
+* tirevs replay: :func:`tirevs.replay.replay` end to end (reader, engine, estimates CSV and
   ``candump -L`` output);
 
 and the ratio replay / python-can, whose target is at least 1.0; also the engine called
@@ -43,8 +43,8 @@ except ImportError:  # not installed: run from the source tree
     sys.path.insert(0, str(ROOT))
 
 from tirevs.config import load_service_config
-from tirevs.logs.reader import open_log
-from tirevs.replay.replay import replay
+from tirevs.logs import open_log
+from tirevs.replay import replay
 
 CONFIG = ROOT / "configs" / "paper-truck-virtual.yaml"
 T0 = 1700000000.0

@@ -19,9 +19,7 @@ import numpy as np
 import pytest
 
 from tirevs.errors import LogFormatError
-from tirevs.logs import reader as canlog
-from tirevs.logs.fastcandump import FrameBatch
-from tirevs.logs.reader import LogReader, open_log
+from tirevs.logs import FrameBatch, LogReader, detect_format, open_log
 
 FIX = Path(__file__).resolve().parent / "fixtures"
 pytestmark = pytest.mark.timeout(120)
@@ -230,7 +228,7 @@ def assert_same(tuples: dict, batches: dict) -> None:
 @pytest.fixture
 def chunk_bytes(monkeypatch):
     def set_size(size: int) -> None:
-        monkeypatch.setattr(canlog, "_CHUNK_BYTES", size)
+        monkeypatch.setattr(LogReader, "chunk_bytes", size)
     return set_size
 
 
@@ -247,7 +245,7 @@ def test_fixtures_read_as_candump(name):
     # ones as detected
     assert_same(*read_both(FIX / name))
     try:
-        fmt = canlog.detect_format(FIX / name)[0]
+        fmt = detect_format(FIX / name)[0]
     except LogFormatError:
         fmt = None
     if fmt == "candump":
@@ -270,7 +268,7 @@ def test_generated_logs_across_chunk_boundaries(tmp_path, chunk_bytes, seed, siz
 def test_large_generated_log_over_many_megabyte_chunks(tmp_path):
     path = tmp_path / "big.log"
     path.write_bytes(random_log(11, 120_000, special=0.05))
-    assert path.stat().st_size > 4 * canlog._CHUNK_BYTES
+    assert path.stat().st_size > 4 * LogReader.chunk_bytes
     tuples, batches = read_both(path)
     assert_same(tuples, batches)
     assert len(tuples["progress"]) > 4
@@ -393,9 +391,10 @@ def test_time_stamps_converted_by_the_kernel_equal_float(tmp_path):
     assert [x.hex() for x in batch.t.tolist()] == [x.hex() for x in want]
 
 
-def test_batches_only_for_candump_and_only_once():
-    with pytest.raises(ValueError, match="only the candump format"):
-        open_log(FIX / "basic.asc").batches()
+def test_batches_for_every_format_and_only_once():
+    # every reader yields batches now (replay has one read loop): the same frames as iterating
+    assert [f for b in open_log(FIX / "basic.asc").batches() for f in b.frames()] == \
+        list(open_log(FIX / "basic.asc"))
     reader = open_log(FIX / "basic.log")
     list(reader.batches())
     with pytest.raises(RuntimeError, match="only once"):

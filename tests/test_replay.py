@@ -20,8 +20,8 @@ import pytest
 
 from tirevs.config import load_service_config
 from tirevs.errors import LogFormatError, TirevsError
-from tirevs.logs.reader import read_frames
-from tirevs.replay.replay import (
+from tirevs.logs import read_frames
+from tirevs.replay import (
     CSV_COLUMNS,
     exit_code,
     main_replay,
@@ -422,10 +422,10 @@ def _hostile_log(tmp_path):
 
 
 def test_batches_equal_frame_by_frame_on_a_hostile_log(config, tmp_path, monkeypatch):
-    import tirevs.replay.replay as rp
+    from tirevs.replay import LogReplay
     path = _hostile_log(tmp_path)
     [fast] = replay(config, [path], out_dir=tmp_path / "batches", jobs=1)
-    monkeypatch.setattr(rp, "BATCHES", False)
+    monkeypatch.setattr(LogReplay, "frame_by_frame", True)
     [slow] = replay(config, [path], out_dir=tmp_path / "frames", jobs=1)
     assert _strip(fast) == _strip(slow)
     assert Path(fast.csv_path).read_bytes() == Path(slow.csv_path).read_bytes()

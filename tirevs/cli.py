@@ -292,7 +292,7 @@ def _cmd_health(args: argparse.Namespace) -> int:
 
 
 def _add_replay(sub: argparse._SubParsersAction) -> None:
-    from tirevs.logs.reader import FORMATS
+    from tirevs.logs import FORMATS
 
     p = sub.add_parser(
         "replay", help="run the estimators over recorded CAN logs",
@@ -333,7 +333,7 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from tirevs.replay.replay import main_replay
+    from tirevs.replay import main_replay
 
     return main_replay(args)
 

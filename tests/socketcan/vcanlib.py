@@ -577,7 +577,7 @@ def offline_replay(config, log: Path, out_dir: Path) -> Replayed:
     daemon's idle polls every receive timeout without a frame.
     """
     try:
-        from tirevs.replay.replay import replay
+        from tirevs.replay import replay
     except ImportError:
         replay = None
     if replay is not None:

@@ -1,100 +1,25 @@
-"""``candump -L`` logs -> numpy arrays per chunk, parsed by a compiled kernel.
+"""The compiled ``candump -L`` chunk parser: one pass over a buffer of whole lines, the
+ordinary frames (classical data frames of 0-8 bytes, the bulk of any J1939 log) into arrays,
+the positions of every other line for :mod:`tirevs.logs.candump.reader` to read in Python.
 
-:meth:`tirevs.logs.reader.LogReader.batches` reads a ``candump -L`` log a chunk (about a megabyte)
-at a time, like iterating the reader, but yields one :class:`FrameBatch` per chunk instead of
-one tuple per frame: the ordinary frames (classical data frames of 0-8 bytes, the bulk of any
-J1939 log) as arrays, the others as a short list of tuples. The consumer never runs Python per
-ordinary frame.
-
-The kernel :func:`parse_chunk` takes a line only when it can decide it exactly as
-:meth:`LogReader._candump <tirevs.logs.reader.LogReader>` would; every other non-blank line (CAN
-FD, remote and error frames, direction flags, ``.`` separators, malformed lines, time stamps
-it cannot convert exactly) goes through the same Python code as in the tuple reader, so the
-frames, their order, the counters, the messages and the channels are the same as iterating
-the reader, bit for bit.
-
-Time stamps
------------
-``(S.F)`` with ``N`` the integer of all digits and ``k`` the number of fraction digits is
-``N / 10**k``: when ``N < 2**53`` and ``k <= 9`` both operands are exact doubles and one IEEE
-division is correctly rounded, so the result equals Python's ``float()`` of the decimal text
-(also correctly rounded). Other time stamps are converted by Python.
+The kernel takes a line only when its result is certain to be the one the Python line parser
+gives; see docs/architecture-logs.md for the exact rules (time stamps included).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from dataclasses import dataclass
-from typing import IO, TYPE_CHECKING, Final
+from typing import Final
 
 import numpy as np
-import numpy.typing as npt
 from numba import njit
 
-from tirevs.errors import LogFormatError
-from tirevs.logs import reader as canlog
-from tirevs.logs.candump import CAN_EFF_MASK, CAN_SFF_MASK
-from tirevs.logs.reader import Frame
+from tirevs.logs.frames import CAN_EFF_MASK, CAN_SFF_MASK
 
-if TYPE_CHECKING:
-    from tirevs.logs.reader import LogReader
-
-__all__ = ["FrameBatch", "candump_batches", "parse_chunk"]
+__all__ = ["parse_chunk"]
 
 #: distinct interface names per chunk the kernel remembers; beyond them it reports every
 #: change of interface (still correct, only more Python work)
 _CHANNEL_TABLE: Final = 32
-
-
-@dataclass(frozen=True, slots=True, eq=False)
-class FrameBatch:
-    """The frames of one chunk of a ``candump -L`` log, in file order.
-
-    Attributes
-    ----------
-    t : ndarray of float64, shape (n,)
-        Time stamps [s] of the ordinary frames, equal to ``float()`` of the log's text.
-    arb : ndarray of uint32, shape (n,)
-        Identifiers, without flag bits.
-    length : ndarray of uint8, shape (n,)
-        Data lengths [bytes], 0-8.
-    payload : ndarray of uint64, shape (n,)
-        Data bytes as a little-endian integer, ``int.from_bytes(data, "little")``.
-    ext : ndarray of bool, shape (n,)
-        29-bit identifier.
-    extras : list of (int, Frame)
-        Every other frame (CAN FD, remote, error, and the lines read by Python) as
-        ``(index, frame)``: ``frame`` comes right before the ordinary frame ``index``
-        (``index == n``: after all of them). Indices never decrease.
-
-    Ordinary frames are classical data frames with 0-8 data bytes, not remote, not error,
-    not FD: ``(t[i], arb[i], payload[i].to_bytes(length[i], "little"), ext[i], False,
-    False, False)`` as a :data:`~tirevs.logs.reader.Frame`.
-    """
-
-    t: npt.NDArray[np.float64]
-    arb: npt.NDArray[np.uint32]
-    length: npt.NDArray[np.uint8]
-    payload: npt.NDArray[np.uint64]
-    ext: npt.NDArray[np.bool_]
-    extras: list[tuple[int, Frame]]
-
-    def __len__(self) -> int:
-        """Number of frames, ordinary ones and extras."""
-        return len(self.t) + len(self.extras)
-
-    def frames(self) -> Iterator[Frame]:
-        """All frames of the batch as :data:`~tirevs.logs.reader.Frame` tuples, in file order."""
-        ts, arbs, lengths = self.t.tolist(), self.arb.tolist(), self.length.tolist()
-        payloads, exts = self.payload.tolist(), self.ext.tolist()
-        i = 0
-        for index, frame in [*self.extras, (len(ts), None)]:
-            for j in range(i, index):
-                yield (ts[j], arbs[j], payloads[j].to_bytes(lengths[j], "little"), exts[j],
-                       False, False, False)
-            i = index
-            if frame is not None:
-                yield frame
 
 
 # ---------------------------------------------------------------------------------------------
@@ -102,7 +27,7 @@ class FrameBatch:
 # ---------------------------------------------------------------------------------------------
 
 # The kernel compiles the globals it reads in as constants (these, the tables and the CAN id
-# masks); numba's cache would not notice a change of the masks in canlog, fixed by the standard.
+# masks); numba's cache would not notice a change of the masks, fixed by the standard.
 
 #: byte classes as ``bytes.split()`` sees them (``_SPACE``: ASCII whitespace but ``\\n``)
 _OTHER: Final = 0
@@ -320,93 +245,3 @@ def parse_chunk(buf):  # numba infers the types
             chan[n_chan, 1] = b1
             n_chan += 1
     return t, arb, length, payload, ext, slow, chan, n, n_slow, n_chan, line
-
-
-# ---------------------------------------------------------------------------------------------
-# Reading
-# ---------------------------------------------------------------------------------------------
-
-class _StrictStop(Exception):
-    """A strict-mode error inside a chunk, with the frames of the chunk before it."""
-
-    def __init__(self, batch: FrameBatch, error: LogFormatError) -> None:
-        super().__init__(str(error))
-        self.batch = batch
-        self.error = error
-
-
-def _parse(reader: LogReader, data: bytes, chans: set[bytes], before: int
-           ) -> tuple[FrameBatch, int]:
-    """The batch and the number of lines of one chunk; ``before``: frames of the chunks
-    before (for the counter ``_candump`` updates at each frame of its slow path)."""
-    t, arb, length, payload, ext, slow, chan, n, n_slow, n_chan, lines = parse_chunk(
-        np.frombuffer(data, np.uint8))
-    for start, end in chan[:n_chan].tolist():
-        chans.add(data[start:end])
-    extras: list[tuple[int, Frame]] = []
-    base = reader.lines + 1
-    for line, start, end, index in slow[:n_slow].tolist():
-        try:
-            got = reader._candump_line(data[start:end], base + line)
-        except LogFormatError as exc:
-            raise _StrictStop(FrameBatch(t[:index], arb[:index], length[:index],
-                                         payload[:index], ext[:index], extras), exc) from None
-        if got is None:
-            continue
-        frame, ch, took_slow = got
-        chans.add(ch)
-        extras.append((index, frame))
-        if took_slow:
-            reader.frames = before + index + len(extras)
-    return FrameBatch(t[:n], arb[:n], length[:n], payload[:n], ext[:n], extras), lines
-
-
-def candump_batches(reader: LogReader, stream: IO[bytes]) -> Iterator[FrameBatch]:
-    """One :class:`FrameBatch` per chunk of a ``candump -L`` stream (possibly empty).
-
-    The counterpart of ``LogReader._candump`` and ``LogReader._chunks``: the same reads,
-    chunks, line numbers, first-chunk channel peek and progress calls, with the same effect
-    on the reader's counters, messages and channels, but a chunk is one buffer for the
-    kernel instead of a list of lines. ``frames`` and ``channels`` include a batch when it
-    is yielded, ``lines`` after it (as ``_chunks`` counts a chunk's lines once they are
-    read). In strict mode the frames of the chunk before the first malformed line come as a
-    batch of their own, then :class:`~tirevs.errors.LogFormatError` is raised, as the tuple
-    reader yields those frames before raising.
-    """
-    read = getattr(stream, "read1", stream.read)
-    progress = reader.progress
-    chans: set[bytes] = set()
-    n = 0
-    first = True
-    rest = b""
-    while True:
-        block = read(canlog._CHUNK_BYTES)  # a damaged .gz raises here: the caller reports it
-        if not block:
-            # the last line, without a line end (if there is one); the kernel needs one
-            data, rest = rest + b"\n" if rest else b"", b""
-        else:
-            cut = block.rfind(b"\n")
-            if cut < 0:
-                rest += block
-                continue
-            data = b"".join((rest, memoryview(block)[:cut + 1])) if rest else block[:cut + 1]
-            rest = block[cut + 1:]
-            if first:
-                first = False
-                reader._peek_channel(data.split(b"\n", 1000)[:-1])
-        if data:
-            try:
-                batch, lines = _parse(reader, data, chans, n)
-            except _StrictStop as stop:
-                if len(stop.batch):
-                    yield stop.batch
-                raise stop.error from None
-            n += len(batch)
-            reader.frames = n
-            reader._note_channels(chans)
-            yield batch
-            reader.lines += lines
-        if not block:
-            return
-        if progress is not None:
-            progress(reader)

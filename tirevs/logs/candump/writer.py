@@ -1,5 +1,6 @@
 """Writing ``candump -L`` logs: the line format ``(1700000000.123456) can0 18FEBF0B#0011...``
-that can-utils' ``canplayer`` and python-can's ``CanutilsLogReader`` read."""
+that can-utils' ``canplayer``, python-can's ``CanutilsLogReader`` and
+:class:`~tirevs.logs.candump.reader.CandumpReader` read."""
 
 from __future__ import annotations
 
@@ -7,9 +8,7 @@ import os
 from collections.abc import Iterable
 from typing import IO, Final
 
-CAN_ERR_FLAG: Final = 0x20000000
-CAN_EFF_MASK: Final = 0x1FFFFFFF
-CAN_SFF_MASK: Final = 0x7FF
+from tirevs.logs.frames import CAN_EFF_MASK, CAN_ERR_FLAG
 
 #: the simulator's bus time 0 in a written log (2023-11-14 22:13:20 UTC)
 DEFAULT_EPOCH_S: Final = 1_700_000_000.0
