@@ -14,8 +14,8 @@ import can
 import pytest
 
 from tirevs.errors import LogFormatError, TirevsError
-from tirevs.logs.candump import format_candump_line
 from tirevs.logs import FORMATS, detect_format, open_log, read_frames
+from tirevs.logs.candump import format_candump_line
 
 FIX = Path(__file__).resolve().parent / "fixtures"
 pytestmark = pytest.mark.timeout(60)

@@ -5,7 +5,26 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-__all__ = ["first_interface", "screen_frame_index"]
+from tirevs.logs.frames import CAN_EFF_MASK, CAN_ERR_FLAG, CAN_SFF_MASK
+
+__all__ = ["classify_identifier", "first_interface", "screen_frame_index"]
+
+
+def classify_identifier(ident: bytes, arb: int) -> tuple[int, bool, bool] | str:
+    """``(arbitration_id, is_extended, is_error)`` of an identifier of 3 or 8 hex digits
+    (``arb``: their value), or why it is not one. An 8-digit identifier with
+    ``CAN_ERR_FLAG`` is an error frame; its error class bits are the identifier."""
+    if len(ident) == 8:
+        if arb & CAN_ERR_FLAG:
+            return arb & CAN_EFF_MASK, True, True
+        if arb > CAN_EFF_MASK:
+            return f"identifier {ident.decode()} has more than 29 bits"
+        return arb, True, False
+    if len(ident) == 3:
+        if arb > CAN_SFF_MASK:
+            return f"11-bit identifier {ident.decode()} out of range"
+        return arb, False, False
+    return f"identifier {ident.decode('ascii', 'replace')!r} must have 3 or 8 hex digits"
 
 
 def screen_frame_index(p: Sequence[bytes]) -> int | None:

@@ -12,16 +12,26 @@ stamps gives every frame ``t = 0`` (``has_timestamps`` is False).
 from __future__ import annotations
 
 import calendar
+import enum
 import itertools
 from collections.abc import Iterator
 from typing import IO
 
 from tirevs.errors import LogFormatError
 from tirevs.logs.base import LogReader
-from tirevs.logs.frames import CAN_EFF_MASK, CAN_ERR_FLAG, CAN_SFF_MASK, Frame, FrameBatch
-from tirevs.logs.lineshape import screen_frame_index
+from tirevs.logs.frames import Frame, FrameBatch
+from tirevs.logs.lineshape import classify_identifier, screen_frame_index
 
 __all__ = ["ScreenReader"]
+
+
+class _Stamps(enum.Enum):
+    """The time stamps of a screen log."""
+
+    NONE = "none"  # candump without -t: every frame at t = 0
+    DATE = "date"  # -tA, date and time of day, read as UTC
+    ABSOLUTE = "absolute"  # -ta or -tz
+    DELTA = "delta"  # -td: accumulated
 
 
 class ScreenReader(LogReader):
@@ -39,7 +49,7 @@ class ScreenReader(LogReader):
 
         lines = numbered()
         pending: list[tuple[int, bytes]] = []
-        mode: str | None = "delta" if self.format == "candump-screen-delta" else None
+        mode = _Stamps.DELTA if self.format == "candump-screen-delta" else None
         if mode is None:
             # absolute or delta time stamps: decided on the first lines
             for item in lines:
@@ -69,7 +79,7 @@ class ScreenReader(LogReader):
                 fr = self._frame(line, lineno, mode, date_cache, chans)
                 if fr is None:
                     continue
-                if mode == "delta":
+                if mode is _Stamps.DELTA:
                     t_acc += fr[0]
                     fr = (t_acc, *fr[1:])
                 last_error = fr[5]
@@ -84,8 +94,8 @@ class ScreenReader(LogReader):
             yield FrameBatch.of_frames(group)
         self.note_channels(chans)
 
-    def _mode(self, pending: list[tuple[int, bytes]], final: bool) -> str | None:
-        """``none``, ``date``, ``absolute`` or ``delta`` from the first time stamps."""
+    def _mode(self, pending: list[tuple[int, bytes]], final: bool) -> _Stamps | None:
+        """The kind of time stamps from the first lines; None: not sure yet."""
         stamps: list[float] = []
         for _, line in pending:
             s = line.strip()
@@ -94,12 +104,12 @@ class ScreenReader(LogReader):
             if not s.startswith(b"("):
                 if screen_frame_index(s.split()) is not None:
                     self.has_timestamps = False
-                    return "none"
+                    return _Stamps.NONE
                 continue
             close = s.find(b")")
             inner = s[1:close]
             if b"-" in inner and b":" in inner:
-                return "date"
+                return _Stamps.DATE
             try:
                 stamps.append(float(inner))
             except ValueError:
@@ -107,107 +117,93 @@ class ScreenReader(LogReader):
         if len(stamps) < 50 and not final:
             return None
         if any(b < a for a, b in itertools.pairwise(stamps)):
-            return "delta"
+            return _Stamps.DELTA
         rising = sum(b > a for a, b in itertools.pairwise(stamps))
         if len(stamps) >= 10 and rising < (len(stamps) - 1) / 2:
-            return "delta"  # mostly repeated values: the deltas of a periodic message
-        return "absolute"
+            return _Stamps.DELTA  # mostly repeated values: the deltas of a periodic message
+        return _Stamps.ABSOLUTE
 
-    def _frame(self, line: bytes, lineno: int, mode: str, date_cache: dict[bytes, float],
-                     chans: set[bytes]) -> Frame | None:
+    def _frame(self, line: bytes, lineno: int, mode: _Stamps, date_cache: dict[bytes, float],
+               chans: set[bytes]) -> Frame | None:
+        """The frame of one line, or None for a blank or malformed line (reported)."""
         s = line.strip()
         if not s:
             return None
-        if s[:1] == b"\x1b":  # candump -c colours
-            s = _strip_ansi(s)
-        t = 0.0
-        if s[:1] == b"(":
-            close = s.find(b")")
-            if close < 0:
-                self.report(lineno, "time stamp without closing parenthesis")
-                return None
-            inner = s[1:close]
-            try:
-                t = _date_time_s(inner, date_cache) if mode == "date" else float(inner)
-            except ValueError:
-                self.report(lineno, f"bad time stamp {inner.decode('ascii', 'replace')!r}")
-                return None
-            p = s[close + 1:].split()
-        elif mode != "none":
-            self.report(lineno, "no time stamp")
+        got = _stamp_and_fields(s, mode, date_cache)
+        fr = got if isinstance(got, str) else _fields_frame(*got)
+        if isinstance(fr, str):
+            self.report(lineno, fr)
             return None
-        else:
-            p = s.split()
-        if len(p) < 3:
-            self.report(lineno, "expected 'IFACE ID [LEN] DATA'")
-            return None
-        i = 1
-        if p[1] in (b"RX", b"TX"):  # candump -x: direction, then the FD BRS/ESI flags
-            i = 4
-        if len(p) < i + 2:
-            self.report(lineno, "expected 'IFACE ID [LEN] DATA'")
-            return None
-        ident, lentok = p[i], p[i + 1]
-        try:
-            arb = int(ident, 16)
-            if ident[:1] in (b"-", b"+"):
-                raise ValueError
-        except ValueError:
-            self.report(lineno, f"bad identifier {ident.decode('ascii', 'replace')!r}")
-            return None
-        is_fd = False
-        if lentok[:1] == b"[" and lentok[-1:] == b"]":
-            inner = lentok[1:-1]
-            if len(inner) == 4:
-                self.report(lineno, "CAN XL frames are not supported")
-                return None
-            is_fd = len(inner) == 2
-        elif lentok[:1] == b"{" and lentok[-1:] == b"}":
-            inner = b"8"  # raw DLC 9-F of an 8-byte classical frame
-        else:
-            self.report(lineno, f"expected [LEN] after the identifier, got "
-                      f"{lentok.decode('ascii', 'replace')!r}")
-            return None
-        try:
-            length = int(inner)
-        except ValueError:
-            self.report(lineno, f"bad length {lentok.decode('ascii', 'replace')}")
-            return None
-        is_error = len(ident) == 8 and bool(arb & CAN_ERR_FLAG)
-        if is_error:
-            arb &= CAN_EFF_MASK
-            ext = True
-        elif len(ident) == 8:
-            ext = True
-            if arb > CAN_EFF_MASK:
-                self.report(lineno, f"identifier {ident.decode()} has more than 29 bits")
-                return None
-        elif len(ident) == 3:
-            ext = False
-            if arb > CAN_SFF_MASK:
-                self.report(lineno, f"11-bit identifier {ident.decode()} out of range")
-                return None
-        else:
-            self.report(lineno, f"identifier {ident.decode('ascii', 'replace')!r} must have 3 "
-                      "or 8 hex digits")
-            return None
-        rest = p[i + 2:]
-        if rest[:2] == [b"remote", b"request"]:
-            chans.add(p[0])
-            return (t, arb, b"", ext, True, False, False)
-        if length > (64 if is_fd else 8) or len(rest) < length:
-            self.report(lineno, f"length {length} but {len(rest)} data bytes")
-            return None
-        try:
-            data = bytes.fromhex(b" ".join(rest[:length]).decode("ascii"))
-        except (ValueError, UnicodeDecodeError):
-            self.report(lineno, "bad data bytes")
-            return None
-        if len(data) != length:
-            self.report(lineno, "bad data bytes")
-            return None
-        chans.add(p[0])
-        return (t, arb, data, ext, False, is_error, is_fd)
+        chans.add(got[1][0])
+        return fr
+
+
+def _stamp_and_fields(s: bytes, mode: _Stamps, date_cache: dict[bytes, float]
+                      ) -> tuple[float, list[bytes]] | str:
+    """The time stamp [s] (0 without one) and the other tokens of a line, or what is wrong."""
+    if s[:1] == b"\x1b":  # candump -c colours
+        s = _strip_ansi(s)
+    if s[:1] != b"(":
+        if mode is not _Stamps.NONE:
+            return "no time stamp"
+        return 0.0, s.split()
+    close = s.find(b")")
+    if close < 0:
+        return "time stamp without closing parenthesis"
+    inner = s[1:close]
+    try:
+        t = _date_time_s(inner, date_cache) if mode is _Stamps.DATE else float(inner)
+    except ValueError:
+        return f"bad time stamp {inner.decode('ascii', 'replace')!r}"
+    return t, s[close + 1:].split()
+
+
+def _fields_frame(t: float, p: list[bytes]) -> Frame | str:
+    """The frame of the tokens ``IFACE [RX|TX f f] ID [LEN] DATA...``, or what is wrong."""
+    if len(p) < 3:
+        return "expected 'IFACE ID [LEN] DATA'"
+    i = 1
+    if p[1] in (b"RX", b"TX"):  # candump -x: direction, then the FD BRS/ESI flags
+        i = 4
+    if len(p) < i + 2:
+        return "expected 'IFACE ID [LEN] DATA'"
+    ident, lentok = p[i], p[i + 1]
+    try:
+        arb = int(ident, 16)
+        if ident[:1] in (b"-", b"+"):
+            raise ValueError
+    except ValueError:
+        return f"bad identifier {ident.decode('ascii', 'replace')!r}"
+    is_fd = False
+    if lentok[:1] == b"[" and lentok[-1:] == b"]":
+        inner = lentok[1:-1]
+        if len(inner) == 4:
+            return "CAN XL frames are not supported"
+        is_fd = len(inner) == 2
+    elif lentok[:1] == b"{" and lentok[-1:] == b"}":
+        inner = b"8"  # raw DLC 9-F of an 8-byte classical frame
+    else:
+        return f"expected [LEN] after the identifier, got {lentok.decode('ascii', 'replace')!r}"
+    try:
+        length = int(inner)
+    except ValueError:
+        return f"bad length {lentok.decode('ascii', 'replace')}"
+    got = classify_identifier(ident, arb)
+    if isinstance(got, str):
+        return got
+    arb, ext, is_error = got
+    rest = p[i + 2:]
+    if rest[:2] == [b"remote", b"request"]:
+        return (t, arb, b"", ext, True, False, False)
+    if length > (64 if is_fd else 8) or len(rest) < length:
+        return f"length {length} but {len(rest)} data bytes"
+    try:
+        data = bytes.fromhex(b" ".join(rest[:length]).decode("ascii"))
+    except (ValueError, UnicodeDecodeError):
+        return "bad data bytes"
+    if len(data) != length:
+        return "bad data bytes"
+    return (t, arb, data, ext, False, is_error, is_fd)
 
 
 def _strip_ansi(s: bytes) -> bytes:

@@ -87,13 +87,13 @@ def replay(config: ServiceConfig, log_paths: Sequence[str | os.PathLike], *,
     truth_path = Path(truth) if truth is not None else None
     options = ReplayOptions(fmt=fmt, strict=strict, merge_inputs=merge_inputs, truth=truth_path)
     n = len(paths)
-    jobs_ = [ReplayJob(p, c, o, pl, i, n)
-             for i, (p, (c, o), pl) in enumerate(zip(paths, outs, plots))]
+    todo = [ReplayJob(p, c, o, pl, i, n)
+            for i, (p, (c, o), pl) in enumerate(zip(paths, outs, plots))]
     workers = min(jobs or os.cpu_count() or 1, n)
     if workers <= 1:
-        return [replay_log(config, job, options, progress) for job in jobs_]
+        return [replay_log(config, job, options, progress) for job in todo]
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = [pool.submit(replay_log, config, job, options) for job in jobs_]
+        futures = [pool.submit(replay_log, config, job, options) for job in todo]
         results = []
         for i, fut in enumerate(futures):
             s = fut.result()

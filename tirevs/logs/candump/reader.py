@@ -18,7 +18,8 @@ import numpy as np
 
 from tirevs.errors import LogFormatError
 from tirevs.logs.base import LogReader
-from tirevs.logs.frames import CAN_EFF_MASK, CAN_ERR_FLAG, CAN_SFF_MASK, Frame, FrameBatch
+from tirevs.logs.frames import Frame, FrameBatch
+from tirevs.logs.lineshape import classify_identifier
 
 __all__ = ["CandumpReader", "parse_line"]
 
@@ -69,21 +70,10 @@ def parse_line(p: list[bytes]) -> tuple[Frame, bool] | str:
         if data is None:
             return bad_ident
         return (t, arb, data, len(ident) == 8, False, False, False), True
-    is_error = bool(arb & CAN_ERR_FLAG) and len(ident) == 8
-    if is_error:
-        arb &= CAN_EFF_MASK
-        ext = True
-    elif len(ident) == 8:
-        if arb > CAN_EFF_MASK:
-            return f"identifier {ident.decode()} has more than 29 bits"
-        ext = True
-    elif len(ident) == 3:
-        if arb > CAN_SFF_MASK:
-            return f"11-bit identifier {ident.decode()} out of range"
-        ext = False
-    else:
-        return (f"identifier {ident.decode('ascii', 'replace')!r} must have 3 or 8 hex "
-                "digits")
+    got = classify_identifier(ident, arb)
+    if isinstance(got, str):
+        return got
+    arb, ext, is_error = got
     is_fd = False
     if body.startswith(b"#"):
         if ident.find(b":") >= 0 or body.count(b"#") > 1:
