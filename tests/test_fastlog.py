@@ -401,3 +401,29 @@ def test_batches_for_every_format_and_only_once():
         list(reader.batches())
     with pytest.raises(RuntimeError, match="only once"):
         list(reader)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_kernel_takes_only_lines_the_line_parser_reads_alike(seed):
+    # the one parser: every line the compiled kernel takes, parse_line reads as the same plain
+    # frame (time stamp bit for bit); every other non-blank line the kernel hands over
+    from tirevs.logs.candump import parse_line
+    from tirevs.logs.candump.kernel import parse_chunk
+
+    data = random_log(seed, 3000)
+    data += b"" if data.endswith(b"\n") else b"\n"
+    t, arb, length, payload, ext, slow, _, n, n_slow, _, lines = parse_chunk(
+        np.frombuffer(data, np.uint8))
+    taken = FrameBatch(t[:n], arb[:n], length[:n], payload[:n], ext[:n], []).frames()
+    handed_over = {row[0] for row in slow[:n_slow].tolist()}
+    text = data.split(b"\n")[:-1]
+    assert lines == len(text)
+    for i, line in enumerate(text):
+        if i in handed_over or not line.split():
+            assert (i in handed_over) == bool(line.split())
+            continue
+        got = parse_line(line.split())
+        assert not isinstance(got, str) and got[1], line
+        frame = next(taken)
+        assert frame[0].hex() == got[0][0].hex() and frame[1:] == got[0][1:], line
+    assert next(taken, None) is None

@@ -3,7 +3,7 @@ as the daemon would have received them, its outputs written as they come, and th
 that make the :class:`~tirevs.replay.summary.ReplaySummary`.
 
 How replay stands in for the daemon (receive filter, polls at the frame time stamps and at
-the daemon's receive timeout) is described in docs/architecture-logs.md.
+the daemon's receive timeout) is described in docs/architecture.md (replay).
 """
 
 from __future__ import annotations
@@ -232,12 +232,13 @@ class LogReplay:
         """Ordinary 29-bit data frames that pass the receive filter, in order: the engine's
         compiled path between the polls, the same steps as :meth:`_frame` each."""
         engine = self.engine
+        ingest, settle, tick = engine.ingest, self._settle, self._tick
         k, n = 0, t.shape[0]
         while k < n:
             if t[k] > self._next_idle:
                 self._idle_polls(float(t[k]))
-            k, why = engine.ingest(t, arb, length, payload, k, polls=True, idle_s=self._tick)
-            self._settle()
+            k, why = ingest(t, arb, length, payload, k, polls=True, idle_s=tick)
+            settle()
             if why == IDLE:
                 continue
             tf = float(t[k - 1])
@@ -267,12 +268,12 @@ class LogReplay:
 
     def _emit(self, out: list[OutFrame]) -> None:
         """Frames the engine sends: into the output log; estimates also into the CSV."""
-        write_log, channel = self._write_log, self.channel
+        write_log, channel, sent = self._write_log, self.channel, self.sent
         has_est = False
         for f in out:
             write_log(format_candump_line(f.t_s, f.arbitration_id, f.data, True,
                                           channel=channel))
-            self.sent[f.kind] += 1
+            sent[f.kind] += 1
             if f.kind == "estimate":
                 has_est = True
         if has_est:

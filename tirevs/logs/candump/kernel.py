@@ -3,7 +3,7 @@ ordinary frames (classical data frames of 0-8 bytes, the bulk of any J1939 log) 
 the positions of every other line for :mod:`tirevs.logs.candump.reader` to read in Python.
 
 The kernel takes a line only when its result is certain to be the one the Python line parser
-gives; see docs/architecture-logs.md for the exact rules (time stamps included).
+gives; see docs/architecture.md (logs) for the exact rules (time stamps included).
 """
 
 from __future__ import annotations
