@@ -232,21 +232,22 @@ class LogReplay:
         """Ordinary 29-bit data frames that pass the receive filter, in order: the engine's
         compiled path between the polls, the same steps as :meth:`_frame` each."""
         engine = self.engine
-        ingest, settle, tick = engine.ingest, self._settle, self._tick
+        ingest, poll, emit, tick = engine.ingest, self._poll, self._emit, self._tick
+        next_idle = self._next_idle
         k, n = 0, t.shape[0]
         while k < n:
-            if t[k] > self._next_idle:
+            if t[k] > next_idle:
                 self._idle_polls(float(t[k]))
             k, why = ingest(t, arb, length, payload, k, polls=True, idle_s=tick)
-            settle()
+            next_idle = self._settle()
             if why == IDLE:
                 continue
             tf = float(t[k - 1])
             nxt = engine.next_poll_s
             if not nxt - POLL_CLOCK_BACK_S <= tf < nxt:
-                out = self._poll(tf)
+                out = poll(tf)
                 if out:
-                    self._emit(out)
+                    emit(out)
 
     def _idle_polls(self, until: float) -> None:
         """The daemon's receive timeout: every tick without a frame, it polls; at most for
@@ -260,11 +261,13 @@ class LogReplay:
             self._k_idle += 1
             self._next_idle = self._t_poll + self._k_idle * self._tick
 
-    def _settle(self) -> None:
-        """After an input frame the daemon's idle timer starts again from its bus clock."""
+    def _settle(self) -> float:
+        """After an input frame the daemon's idle timer starts again from its bus clock;
+        returns when it runs out next."""
         self._t_poll = t_poll = self.engine.bus_time_s
-        self._next_idle = t_poll + self._tick if t_poll > -math.inf else math.inf
+        self._next_idle = nxt = t_poll + self._tick if t_poll > -math.inf else math.inf
         self._k_idle = 1
+        return nxt
 
     def _emit(self, out: list[OutFrame]) -> None:
         """Frames the engine sends: into the output log; estimates also into the CSV."""
