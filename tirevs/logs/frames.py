@@ -6,10 +6,11 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
-from typing import Final, TypeAlias
+from typing import TYPE_CHECKING, Final, TypeAlias
 
-import numpy as np
-import numpy.typing as npt
+if TYPE_CHECKING:
+    import numpy as np
+    import numpy.typing as npt
 
 __all__ = ["CAN_EFF_MASK", "CAN_ERR_FLAG", "CAN_SFF_MASK", "Frame", "FrameBatch"]
 
@@ -69,6 +70,9 @@ class FrameBatch:
         A frame goes into the arrays only when the arrays give it back unchanged, types
         included (a python-can reader may hand out numpy scalars); the others are extras.
         """
+        # numpy costs a tenth of a second to import: not when the command line starts
+        import numpy as np
+
         t: list[float] = []
         arb: list[int] = []
         length: list[int] = []

@@ -14,8 +14,6 @@ from binascii import unhexlify
 from collections.abc import Iterator
 from typing import IO
 
-import numpy as np
-
 from tirevs.errors import LogFormatError
 from tirevs.logs.base import LogReader
 from tirevs.logs.frames import Frame, FrameBatch
@@ -127,8 +125,10 @@ class CandumpReader(LogReader):
     """
 
     def read_batches(self, stream: IO[bytes]) -> Iterator[FrameBatch]:
-        # numba costs about half a second to import: only when a candump log is read, not
-        # when the command line starts
+        # numpy and numba take about half a second to import: only when a candump log is
+        # read, not when the command line starts
+        import numpy as np
+
         from tirevs.logs.candump.kernel import parse_chunk
 
         read = getattr(stream, "read1", stream.read)
