@@ -26,7 +26,7 @@ services:
       # the configuration, read-only: edit docker/tirevs.yaml (or point this at your own)
       - ./tirevs.yaml:/etc/tirevs/tirevs.yaml:ro
       # the checkpoint directory, for when the daemon writes checkpoints of its slow states
-      # (tirevs/checkpoint.py; no config key uses it yet): kept across container updates
+      # (tirevs/engine/checkpoint.py; no config key uses it yet): kept across container updates
       - tirevs-state:/var/lib/tirevs
       # numba's compiled code: compiled once per gateway, not at every container start
       - tirevs-cache:/var/cache/tirevs

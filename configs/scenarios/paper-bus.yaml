@@ -1,5 +1,5 @@
 # Section IV of the paper on the bus: the same drive and 20 % pressure drop (90-100 s), the
-# plant integrated at 1 ms (stable above 1 m/s for this truck, see tirevs.bussim); the
+# plant integrated at 1 ms (stable above 1 m/s for this truck, see tirevs.sim.plant.max_stable_step_s); the
 # message rates come from the DBC (HRW 20 ms, CCVS1 100 ms, EEC1 20 ms, ...).
 name: paper-bus
 duration_s: 200.0

@@ -4,7 +4,7 @@ The daemon (:class:`StatusWriter`, with ``service.status_file``) rewrites a smal
 document atomically every ``service.status_period_s``; ``tirevs health`` reads it
 (:func:`check_status_file`) from another process and says healthy (exit 0) or unhealthy
 (exit 1) with one line of reason. Why atomic but not durable, how its age is measured and
-the verdict's rules: ``docs/architecture-daemon.md``.
+the verdict's rules: ``docs/architecture.md``.
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 :class:`Service` runs the Notifier (:mod:`tirevs.daemon.receive`), the observer thread that
 owns the :class:`~tirevs.engine.engine.Engine`, the publisher (:mod:`tirevs.daemon.publisher`),
 the checkpoint thread (:mod:`tirevs.daemon.checkpointer`) and the status file writer;
-``docs/architecture-daemon.md`` describes the threads, the bus clock and the shutdown order.
+``docs/architecture.md`` describes the threads, the bus clock and the shutdown order.
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ clock. The daemon calls :meth:`Engine.on_frame` for each received frame and
 :meth:`Engine.ingest` for runs of frames) in log order, so a live bus and a replayed log
 give the same estimates. The engine composes the admission of the inputs
 (:mod:`~tirevs.engine.admission`), the wheels' lifecycle (:mod:`~tirevs.engine.wheels`) and
-the publisher (:mod:`~tirevs.engine.publisher`); docs/architecture-engine.md has the design.
+the publisher (:mod:`~tirevs.engine.publisher`); docs/architecture.md has the design.
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ the dtypes below (the one layout spec: the engine reads and writes the same fiel
 name), so that the daemon (one frame per call) and a replay (thousands per call) run the
 same code. The rare cases the kernel does not handle return to the engine's Python at the
 frame concerned, with the state as it was (see :class:`Stop`).
-docs/architecture-engine.md has the design notes.
+docs/architecture.md has the design notes.
 """
 
 from __future__ import annotations

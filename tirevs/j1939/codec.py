@@ -4,7 +4,7 @@
 the only cantools user), decodes with :mod:`tirevs.j1939.decoding` and encodes with
 :mod:`tirevs.j1939.encoding`. The records it returns are defined in
 :mod:`tirevs.j1939.records` and importable from here. The J1939 rules it follows and the
-TIREVS_EST layout are described in ``docs/architecture-j1939.md``.
+TIREVS_EST layout are described in ``docs/architecture.md``.
 """
 
 from __future__ import annotations
@@ -148,7 +148,7 @@ class Codec(Decoder):
         ``values`` is sent as not available; a number is clamped to the DBC range and
         rounded to the nearest step; unused bits are 1. EBC2's relative speeds are taken
         against the front axle speed as the receiver will decode it, and EEC1's torque is
-        split into SPN 513 and SPN 4154 (``docs/architecture-j1939.md``).
+        split into SPN 513 and SPN 4154 (``docs/architecture.md``).
 
         Parameters
         ----------
@@ -247,7 +247,7 @@ class Codec(Decoder):
                         priority: int | None = None) -> tuple[int, bytes]:
         """Build a TIREVS_EST frame (proprietary B, PGN 65346) for one tire.
 
-        The layout and ranges are in ``docs/architecture-j1939.md``.
+        The layout and ranges are in ``docs/architecture.md``.
 
         Parameters
         ----------

@@ -1,7 +1,7 @@
 """Decoding received input frames with the compiled layouts: J1939 rules, SI records.
 
 The rules (not available, error, EBC2's relative speeds, EEC1's torque fraction) are
-described in ``docs/architecture-j1939.md``.
+described in ``docs/architecture.md``.
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 :class:`Encoder` packs one message (the outputs TIRE1, TIRE2 and TIREVS_EST, and the inputs
 a simulated truck sends); :class:`InputEncoder` adds what an input record needs to become its
 message (EBC2's relative speeds, EEC1's torque fraction). The encoding rules are described in
-``docs/architecture-j1939.md``.
+``docs/architecture.md``.
 """
 
 from __future__ import annotations

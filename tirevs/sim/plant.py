@@ -4,7 +4,7 @@ paper's quarter car (:func:`tirevs.sim.simulator.simulate`), :func:`truck_kernel
 wheels sharing one vehicle speed (:class:`tirevs.sim.traffic.BusSimulator`).
 
 The two kernels are kept apart for now: with numba's fastmath, one loop over ``n`` wheels
-does not give the quarter car's last bits (see docs/architecture-sim.md).
+does not give the quarter car's last bits (see docs/architecture.md).
 """
 
 from __future__ import annotations
