@@ -9,7 +9,24 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 NAN = math.nan
+
+
+@dataclass(frozen=True, slots=True)
+class Trajectory:
+    """The model's states and derived outputs at a run of instants (arrays of equal length):
+    time [s], ``v`` [m/s], ``omega`` [rad/s], ``temperature`` [degC], ``pressure`` [bar],
+    effective ``radius`` [m] and rolling resistance coefficient ``crr``."""
+
+    t: np.ndarray
+    v: np.ndarray
+    omega: np.ndarray
+    temperature: np.ndarray
+    pressure: np.ndarray
+    radius: np.ndarray
+    crr: np.ndarray
 
 
 @dataclass(frozen=True, slots=True)

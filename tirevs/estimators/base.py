@@ -11,7 +11,7 @@ import numpy as np
 from numba import njit
 
 from tirevs import model
-from tirevs.datatypes import Estimate, Sample
+from tirevs.datatypes import Estimate, Sample, Trajectory
 from tirevs.model import BAR_TO_PA, FASTMATH, ModelParams
 
 NAN = math.nan
@@ -122,16 +122,8 @@ def derived_outputs(x4, prm, radius_out, crr_out):
 
 
 @dataclass(frozen=True, slots=True)
-class EstimatorResult:
+class EstimatorResult(Trajectory):
     """An estimator's trajectory over a recording: states and derived outputs (arrays)."""
-
-    t: np.ndarray
-    v: np.ndarray
-    omega: np.ndarray
-    temperature: np.ndarray
-    pressure: np.ndarray
-    radius: np.ndarray
-    crr: np.ndarray
 
 
 @dataclass(frozen=True, slots=True)

@@ -13,28 +13,20 @@ from typing import Iterator
 
 import numpy as np
 
-from tirevs.datatypes import Sample
+from tirevs.datatypes import Sample, Trajectory
 from tirevs.sim.plant import Gains, Sampling, Start, event_rows, quarter_car_kernel
 from tirevs.sim.scenario import Scenario
 
 
 @dataclass(frozen=True)
-class SimResult:
+class SimResult(Trajectory):
     """Ground truth and measurements at each sampling instant (arrays of equal length).
 
-    Truth: ``v``, ``omega``, ``temperature``, ``pressure`` (bar), ``radius``, ``crr``; inputs:
-    ``torque`` (what the plant received); measurements: ``v_meas``, ``omega_meas``,
-    ``torque_meas``.
+    Truth: the :class:`~tirevs.datatypes.Trajectory` fields; inputs: ``torque`` (what the
+    plant received); measurements: ``v_meas``, ``omega_meas``, ``torque_meas``.
     """
 
     scenario: Scenario
-    t: np.ndarray
-    v: np.ndarray
-    omega: np.ndarray
-    temperature: np.ndarray
-    pressure: np.ndarray
-    radius: np.ndarray
-    crr: np.ndarray
     torque: np.ndarray
     v_meas: np.ndarray
     omega_meas: np.ndarray
@@ -81,4 +73,4 @@ def simulate(scenario: Scenario, base_dir: Path | None = None) -> SimResult:
                              scenario.speed_points(base_dir), scenario.speed.kind == "table",
                              event_rows(scenario.pressure_events), Gains.of(c), sampling, noise,
                              out)
-    return SimResult(scenario, *out)
+    return SimResult(scenario=scenario, **out._asdict())
