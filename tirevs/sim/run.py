@@ -16,12 +16,16 @@ from dataclasses import dataclass
 import can
 
 from tirevs.config import ServiceConfig
+from tirevs.errors import ConfigError
+from tirevs.j1939.codec import Codec
 from tirevs.j1939.ids import pgn_of
 from tirevs.logs.candump import DEFAULT_EPOCH_S, CandumpWriter
 from tirevs.sim.scenario import PressureEvent, Scenario
 from tirevs.sim.sender import Frame, Playout, Sender
 from tirevs.sim.traffic import BusSimulator
 from tirevs.sim.truth import TruthCsvWriter
+from tirevs.sim.vehicle import load_vehicle
+from tirevs.sim.vehicle_traffic import VehicleSimulator
 
 
 @dataclass(frozen=True, slots=True)
@@ -92,7 +96,10 @@ def run_simulation(
     """Simulate the truck of ``config`` driving ``scenario``: to a bus, a log, a truth CSV.
 
     One pass of :meth:`BusSimulator.frames`: each frame is sent on ``bus`` (if given) and
-    written to the candump log (if given); the ground truth goes to ``truth_path``.
+    written to the candump log (if given); the ground truth goes to ``truth_path``. A
+    scenario with a ``vehicle`` (a truck file) simulates every tire of that truck instead
+    (:class:`~tirevs.sim.vehicle_traffic.VehicleSimulator`, truth per tire): ``config``
+    then gives only the DBC files.
 
     Parameters
     ----------
@@ -118,8 +125,20 @@ def run_simulation(
     SimulationSummary
     """
     stop = stop_event if stop_event is not None else threading.Event()
-    sim = BusSimulator(config, scenario, seed=seed, background=background,
-                       wheel_events=wheel_events, scenario_dir=scenario_dir)
+    sim: BusSimulator | VehicleSimulator
+    truth_writer: type = TruthCsvWriter
+    if scenario.vehicle:
+        if wheel_events:
+            raise ConfigError(f"scenario {scenario.name}: a whole truck takes its events "
+                              "from the scenario's tire_events, not wheel_events")
+        codec = Codec.from_files([config.resolve(p) for p in config.dbc.inputs],
+                                 [config.resolve(p) for p in config.dbc.outputs])
+        sim = VehicleSimulator(load_vehicle(scenario.vehicle), scenario, codec, seed=seed,
+                               background=background, scenario_dir=scenario_dir)
+        truth_writer = sim.truth_writer
+    else:
+        sim = BusSimulator(config, scenario, seed=seed, background=background,
+                           wheel_events=wheel_events, scenario_dir=scenario_dir)
     start = clock()
     per_pgn: dict[int, int] = {}
     sender = Sender(bus, stop, clock, 0.1) if bus is not None else None
@@ -129,7 +148,7 @@ def run_simulation(
         if log_path is not None:
             log_out = files.enter_context(CandumpWriter(log_path, channel, epoch_s=epoch_s))
         if truth_path is not None:
-            truth_out = files.enter_context(TruthCsvWriter(truth_path))
+            truth_out = files.enter_context(truth_writer(truth_path))
         frames = playout(sim.frames(on_truth=truth_out.write if truth_out is not None else None))
         last_t = 0.0
         for t_s, arbitration_id, data in _with_progress(frames, progress, sim.duration_s):

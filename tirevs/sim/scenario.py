@@ -93,6 +93,42 @@ class PressureEvent:
 
 
 @dataclass(frozen=True, slots=True)
+class TireEvent:
+    """A :class:`PressureEvent` on some tires of a whole truck (a scenario with a
+    ``vehicle``).
+
+    ``tires``: J1939 tire locations (SPN 929, e.g. ``[0x00]`` the left steer tire, ``[0x21]``
+    the inner left tire of axle 2); empty: every tire. The other keys are
+    :class:`PressureEvent`'s; for a ``leak``, ``loss_fraction`` > 0 sets the rate instead:
+    that fraction of each tire's cold pressure lost evenly from ``start_s`` to ``end_s``
+    (diffusion of all tires together: ``{kind: leak, loss_fraction: 0.2, start_s: 0,
+    end_s: 1800}``).
+    """
+
+    tires: tuple[int, ...] = ()
+    kind: str = "leak"
+    start_s: float = 0.0
+    end_s: float = math.inf
+    fraction: float = 0.2
+    rate_kpa_per_min: float = 0.0
+    loss_fraction: float = 0.0
+
+    def __post_init__(self) -> None:
+        self.event(100.0)  # the PressureEvent's own checks
+        if not 0.0 <= self.loss_fraction < 1.0:
+            raise ValueError("loss_fraction must be in [0, 1)")
+        if self.loss_fraction and (self.kind != "leak" or not math.isfinite(self.end_s)):
+            raise ValueError("loss_fraction needs kind leak and a finite end_s")
+
+    def event(self, cold_kpa: float) -> PressureEvent:
+        """The event on a tire whose cold pressure is ``cold_kpa`` [kPa]."""
+        rate = self.rate_kpa_per_min
+        if self.loss_fraction:
+            rate = self.loss_fraction * cold_kpa / ((self.end_s - self.start_s) / 60.0)
+        return PressureEvent(self.kind, self.start_s, self.end_s, self.fraction, rate)
+
+
+@dataclass(frozen=True, slots=True)
 class Controller:
     """Speed controller of section IV: a PID on the speed error, torque out.
 
@@ -165,7 +201,15 @@ class InitialState:
 class Scenario:
     """A simulated drive. The YAML keys are these fields; ``plant`` holds overrides of the
     truck parameters (Table III's mismatch: the plant differs, the estimators keep the
-    nominal truck)."""
+    nominal truck).
+
+    ``vehicle`` names a truck description (``configs/trucks/``, relative to the scenario):
+    then every tire of that truck is simulated (:mod:`tirevs.sim.vehicle_traffic`), with
+    ``plant`` over its tire model, ``pressure_events`` on every tire, ``tire_events`` on
+    the tires they name, and ``gnss_outages`` ([[start_s, end_s], ...], tunnels) where VDS
+    has no speed; ``initial.pressure_bar`` and ``initial.omega_radps`` are then unused (the
+    truck file has the cold pressures, the wheels start rolling at the initial speed).
+    """
 
     name: str = "paper"
     duration_s: float = 200.0
@@ -179,10 +223,15 @@ class Scenario:
     pressure_events: tuple[PressureEvent, ...] = ()
     noise: Noise = Noise()
     measurement: Measurement = Measurement()
+    vehicle: str = ""
+    tire_events: tuple[TireEvent, ...] = ()
+    gnss_outages: tuple[tuple[float, float], ...] = ()
 
     def __post_init__(self) -> None:
         if self.duration_s <= 0 or self.step_s <= 0:
             raise ValueError("duration_s must be > 0")
+        if any(not a < b for a, b in self.gnss_outages):
+            raise ValueError("gnss_outages must be [start_s, end_s] with start_s < end_s")
         if not _divides(self.step_s, self.measurement.period_s):
             raise ValueError("step_s must divide measurement.period_s")
 
@@ -231,6 +280,10 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
         truck = Path(data["truck"])
         if not truck.is_absolute():
             data["truck"] = str((path.parent / truck).resolve())
+    if data.get("vehicle"):
+        vehicle = Path(data["vehicle"])
+        if not vehicle.is_absolute():
+            data["vehicle"] = str((path.parent / vehicle).resolve())
     sc = load_dataclass(Scenario, data, str(path))
     if not isinstance(sc.plant, dict):
         raise ConfigError(f"{path}: plant: expected a mapping of truck parameters")

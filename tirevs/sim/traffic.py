@@ -44,7 +44,7 @@ TRUTH_PERIOD_S: Final = 0.1
 CHUNK_S: Final = 0.1  # integration chunk: bounded memory, a few numba calls per second
 
 #: J1939 rates [s] of the inputs, used when the DBC has no ``GenMsgCycleTime``
-_DEFAULT_PERIOD_S: Final = {
+DEFAULT_PERIOD_S: Final = {
     "HRW": 0.020,
     "EBC2": 0.100,
     "CCVS1": 0.100,
@@ -53,7 +53,7 @@ _DEFAULT_PERIOD_S: Final = {
     "ETC2": 0.100,
 }
 #: time [s] of the first frame of each input: different, so the ECUs do not all send at once
-_PHASE_S: Final = {
+PHASE_S: Final = {
     "HRW": 0.0010,
     "EEC1": 0.0035,
     "EBC2": 0.0060,
@@ -68,7 +68,7 @@ _STEP_EPS: Final = 1e-9  # of a step: a frame at k * h samples step k despite ro
 
 
 @dataclass(slots=True)
-class _Schedule:
+class Schedule:
     """The next frames of one periodic message."""
 
     order: int
@@ -84,11 +84,29 @@ class _Schedule:
 
 
 #: a frame due in a chunk: (t_s, order, step in the chunk, schedule, frame counter)
-_Due = tuple[float, int, int, _Schedule, int]
+Due = tuple[float, int, int, Schedule, int]
 
 
-def _time_order(item: tuple) -> tuple[float, int]:
+def time_order(item: tuple) -> tuple[float, int]:
+    """Sort key of frames and truth rows: time, then the schedule's order."""
     return item[0], item[1]
+
+
+def due_frames(schedules: list[Schedule], j0: int, j_end: int, step_s: float) -> list[Due]:
+    """The frames whose sampling step (of ``step_s``) falls in ``[j0, j_end)``, in time
+    order; advances the schedules past them."""
+    inv_h = 1.0 / step_s
+    due: list[Due] = []
+    for s in schedules:
+        while True:
+            t = s.time()
+            j = math.floor(t * inv_h + _STEP_EPS)
+            if j >= j_end:
+                break
+            due.append((t, s.order, j - j0, s, s.k))
+            s.k += 1
+    due.sort(key=time_order)
+    return due
 
 
 class BusSimulator:
@@ -185,7 +203,7 @@ class BusSimulator:
                             self._measured_feedback, self._driven)
         self._check_step()
         cycle = self.codec.input_cycle_time_s
-        self._periods = {name: cycle.get(pgn, _DEFAULT_PERIOD_S[name])
+        self._periods = {name: cycle.get(pgn, DEFAULT_PERIOD_S[name])
                          for name, pgn in INPUT_PGNS.items()}
 
     def _events_per_wheel(self, wheel_events: Mapping[int | str, Sequence[PressureEvent]] | None
@@ -258,37 +276,26 @@ class BusSimulator:
         return write_truth_csv(self.truth_rows(), path_or_file)
 
     # ------------------------------------------------------------------ the run
-    def _schedules(self) -> list[_Schedule]:
+    def _schedules(self) -> list[Schedule]:
         enc = self._encoders
         inputs = {"HRW": enc.hrw, "EEC1": enc.eec1, "EBC2": enc.ebc2, "CCVS1": enc.ccvs1,
                   "ETC2": enc.etc2, "VDS": enc.vds}
         out = [
-            _Schedule(order, self._periods[name], _PHASE_S[name], _NOISE_DRAWS[name],
+            Schedule(order, self._periods[name], PHASE_S[name], _NOISE_DRAWS[name],
                       inputs[name], is_ccvs1=name == "CCVS1")
             for order, name in enumerate(_NOISE_DRAWS)
         ]
         if self.background:
             for m in BACKGROUND:
-                out.append(_Schedule(len(out), m.period_s, m.phase_s, 0, enc.background(m)))
+                out.append(Schedule(len(out), m.period_s, m.phase_s, 0, enc.background(m)))
         return out
 
-    def _due(self, schedules: list[_Schedule], j0: int, j_end: int) -> list[_Due]:
+    def _due(self, schedules: list[Schedule], j0: int, j_end: int) -> list[Due]:
         """The frames whose sampling step falls in ``[j0, j_end)``, in time order."""
-        inv_h = 1.0 / self.step_s
-        due: list[_Due] = []
-        for s in schedules:
-            while True:
-                t = s.time()
-                j = math.floor(t * inv_h + _STEP_EPS)
-                if j >= j_end:
-                    break
-                due.append((t, s.order, j - j0, s, s.k))
-                s.k += 1
-        due.sort(key=_time_order)
-        return due
+        return due_frames(schedules, j0, j_end, self.step_s)
 
     @staticmethod
-    def _feedback(due: list[_Due], z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _feedback(due: list[Due], z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The CCVS1 speeds the controller reads (with measured feedback): the steps in the
         chunk and the noise draws."""
         steps = []
@@ -340,7 +347,7 @@ class BusSimulator:
                 f"t = {j_end * self.step_s:.3f} s; use a smaller step_s"
             )
 
-    def _chunk_items(self, rec: PlantRecord, j0: int, n: int, due: list[_Due], z: np.ndarray,
+    def _chunk_items(self, rec: PlantRecord, j0: int, n: int, due: list[Due], z: np.ndarray,
                      encode: bool) -> Iterator[Frame | TruthRow]:
         """The truth rows and frames of a chunk: truth rows first at equal times, frames in
         time order."""
@@ -348,14 +355,14 @@ class BusSimulator:
         v, u = rec.v_mps[:n].tolist(), rec.torque_nm[:n].tolist()
         omega, temp = rec.omega_radps[:n].tolist(), rec.temperature_degc[:n].tolist()
         pressure = rec.pressure_bar[:n].tolist()
-        items: list[tuple[float, int, int, _Schedule | None, int, int]] = []
+        items: list[tuple[float, int, int, Schedule | None, int, int]] = []
         for i in range((-j0) % self._truth_every, n, self._truth_every):
             items.append(((j0 + i) * h, -1, i, None, 0, 0))
         offset = 0
         for t, order, i, s, k in due:
             items.append((t, order, i, s, k, offset))
             offset += s.n_noise
-        items.sort(key=_time_order)
+        items.sort(key=time_order)
         for t, _, i, s, k, off in items:
             row = PlantRow(v[i], u[i], omega[i], temp[i], pressure[i])
             if s is None:

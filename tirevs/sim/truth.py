@@ -82,3 +82,69 @@ def write_truth_csv(rows: Iterable[TruthRow], path_or_file: str | os.PathLike[st
         for r in rows:
             out.write(r)
         return out.count
+
+
+@dataclass(frozen=True, slots=True)
+class TireTruthRow:
+    """Ground truth of one tire of a whole truck (:mod:`tirevs.sim.vehicle_traffic`) at one
+    instant: :class:`TruthRow`'s fields (``omega_radps`` and ``torque_nm`` its wheel end's;
+    ``radius_m`` the tire's own eq. (12) radius at its pressure, what it would roll on
+    alone) and what a whole truck adds.
+
+    Attributes
+    ----------
+    wheel_radius_m : float
+        Rolling radius of its wheel end [m] (on a dual, the pair's): what its wheel speed
+        sees, ``v ~ omega * wheel_radius_m``.
+    load_n : float
+        Load on the tire [N] (on a dual, its stiffness share).
+    axle : int
+        Axle index from the front (the location's high nibble).
+    driven : int
+        1 if its wheel end is driven, else 0.
+    dual : int
+        1 if it is one tire of a twin assembly, else 0.
+    """
+
+    t_s: float
+    location: int
+    v_mps: float
+    omega_radps: float
+    temperature_degc: float
+    pressure_kpa: float
+    radius_m: float
+    crr: float
+    torque_nm: float
+    wheel_radius_m: float
+    load_n: float
+    axle: int
+    driven: int
+    dual: int
+
+
+TIRE_TRUTH_COLUMNS: Final = tuple(f.name for f in dataclasses.fields(TireTruthRow))
+"""The whole truck's truth CSV header: :data:`TRUTH_COLUMNS` and more."""
+
+
+class TireTruthCsvWriter(TextSink):
+    """Writes :class:`TireTruthRow` records as CSV with the header :data:`TIRE_TRUTH_COLUMNS`."""
+
+    def __init__(self, path_or_file: str | os.PathLike[str] | IO[str]) -> None:
+        super().__init__(path_or_file)
+        self.file.write(",".join(TIRE_TRUTH_COLUMNS) + "\n")
+        self.count = 0
+
+    def __enter__(self) -> TireTruthCsvWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def write(self, r: TireTruthRow) -> None:
+        self.file.write(
+            f"{r.t_s:.6f},{r.location},{r.v_mps:.9g},{r.omega_radps:.9g},"
+            f"{r.temperature_degc:.9g},{r.pressure_kpa:.9g},{r.radius_m:.9g},{r.crr:.9g},"
+            f"{r.torque_nm:.9g},{r.wheel_radius_m:.9g},{r.load_n:.9g},{r.axle},{r.driven},"
+            f"{r.dual}\n"
+        )
+        self.count += 1
