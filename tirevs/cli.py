@@ -122,7 +122,11 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
         "speed) through SCENARIO and emit the input messages (HRW, EBC2, CCVS1, VDS, EEC1, "
         "ETC2) at their J1939 rates, quantised by the DBC, with unrelated traffic beside "
         "them: onto a python-can bus (the config's, or -i/-c), or with --log into a candump "
-        "-L file (then no bus is opened unless -i is given). Ground truth goes to --truth.")
+        "-L file (then no bus is opened unless -i is given). Ground truth goes to --truth. "
+        "A scenario that names a truck file (vehicle: configs/trucks/...), or --vehicle, "
+        "simulates every tire of that truck instead (steer, drive, trailer; free-rolling and "
+        "dual wheel ends; CCVS1 from wheel speeds; the trailer's speeds through a gateway), "
+        "the config giving only the bus and the DBC files; its truth CSV has a row per tire.")
     p.add_argument("config", type=Path, help="service configuration YAML")
     p.add_argument("scenario", type=Path, help="scenario YAML (e.g. configs/scenarios/paper-bus.yaml)")
     _add_bus_args(p)
@@ -133,6 +137,8 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
                    help="pace the frames in real time (default: as fast as possible)")
     p.add_argument("--duration", type=float, help="override the scenario's duration [s]")
     p.add_argument("--seed", type=int, help="override the noise seed")
+    p.add_argument("--vehicle", type=Path,
+                   help="truck file (configs/trucks/) to simulate, instead of the scenario's")
     p.add_argument("--no-background", action="store_true",
                    help="emit only the input messages, no unrelated traffic")
     p.add_argument("--log-channel", default="can0",
@@ -152,6 +158,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         if args.duration <= 0:
             raise TirevsError("--duration must be > 0")
         sc = dataclasses.replace(sc, duration_s=args.duration)
+    if args.vehicle is not None:
+        sc = dataclasses.replace(sc, vehicle=str(args.vehicle.resolve()))
     bus = None
     if args.log is None or args.interface:
         from tirevs.daemon.bus import open_bus
