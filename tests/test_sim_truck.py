@@ -166,7 +166,7 @@ def test_ccvs1_is_the_scaled_mean_of_the_chosen_wheels_not_the_vehicle_speed(cod
 
 def test_vds_at_10_hz_and_without_speed_in_a_tunnel(codec):
     sc = _scenario(COMBINATION, 3.0, gnss_outages=((2.0, 2.5),))
-    sim, frames, _ = _frames(COMBINATION, sc, codec)
+    _, frames, _ = _frames(COMBINATION, sc, codec)
     vds = [(t, codec.decode(i, d, t)) for t, i, d in frames if pgn_of(i) == PGN_VDS]
     times = np.array([t for t, _ in vds])
     assert len(vds) == 30

@@ -17,9 +17,15 @@ from typing import Any, Final, Mapping
 
 import numpy as np
 
-from tirevs.config import CONFIG_DIR, load_dataclass, load_model_params, read_yaml_mapping
+from tirevs.config import (
+    CONFIG_DIR,
+    load_dataclass,
+    load_model_params,
+    read_yaml_mapping,
+)
 from tirevs.errors import ConfigError
 from tirevs.model import ModelParams
+from tirevs.sim.vehicle import load_vehicle
 
 
 class EventKind(IntEnum):
@@ -289,6 +295,8 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
         raise ConfigError(f"{path}: plant: expected a mapping of truck parameters")
     # Validate the plant overrides now, naming the key.
     load_dataclass(ModelParams, {**sc.truck_params().to_dict(), **sc.plant}, str(path), "plant")
+    if sc.vehicle:
+        load_vehicle(sc.vehicle).tire_params(sc.plant)
     return sc
 
 

@@ -18,14 +18,19 @@ outer), as ``configs/tractor-4x2-socketcan.yaml`` numbers the drive axle's outer
 
 from __future__ import annotations
 
-import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Final, Mapping
+from typing import Any, Final
 
 import numpy as np
 
-from tirevs.config import CONFIG_DIR, load_dataclass, load_model_params, read_yaml_mapping
+from tirevs.config import (
+    CONFIG_DIR,
+    load_dataclass,
+    load_model_params,
+    read_yaml_mapping,
+)
 from tirevs.errors import ConfigError
 from tirevs.j1939.ids import tire_location_code
 from tirevs.model import ModelParams

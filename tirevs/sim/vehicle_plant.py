@@ -33,9 +33,19 @@ import numpy as np
 from numba import njit
 
 from tirevs import model
-from tirevs.model import FASTMATH, I_ARMEFF, I_CF, I_FZ, I_LAM0, I_MU0, I_RL, I_SLIPEFF, \
-    I_SPEEDK, I_TB1
-from tirevs.sim.plant import ControllerState, Gains, air_fraction, speed_control, speed_ref
+from tirevs.model import (
+    FASTMATH,
+    I_ARMEFF,
+    I_CF,
+    I_FZ,
+    I_LAM0,
+    I_MU0,
+    I_RL,
+    I_SLIPEFF,
+    I_SPEEDK,
+    I_TB1,
+)
+from tirevs.sim.plant import ControllerState, air_fraction, speed_control, speed_ref
 
 
 class WheelEnds(NamedTuple):
@@ -257,9 +267,7 @@ def steady_start(v: float, temp0: float, ends: WheelEnds, tires: Tires, body: Bo
                  ) -> tuple[np.ndarray, float]:
     """Wheel-end speeds [rad/s] and total torque [N m] that hold ``v`` with cold tires (the
     bumpless start of the speed controller); shaft friction in the slip neglected."""
-    nt = tires.cold_bar.shape[0]
     p = tires.cold_bar.copy()
-    temp = np.full(nt, temp0)
     ne = ends.first_tire.shape[0]
     omega = np.empty(ne)
     frr = np.zeros(ne)
