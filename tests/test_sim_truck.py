@@ -18,7 +18,7 @@ from tirevs import model
 from tirevs.config import CONFIG_DIR, load_service_config
 from tirevs.j1939.codec import Ccvs1Frame, Codec, Ebc2Frame, VdsFrame
 from tirevs.j1939.ids import PGN_CCVS1, PGN_EBC2, PGN_VDS, pgn_of, source_address_of
-from tirevs.sim import run_simulation
+from tirevs.sim import BusSimulator, PressureEvent, run_simulation
 from tirevs.sim.scenario import (
     Controller,
     InitialState,
@@ -213,3 +213,40 @@ def test_radius_spread_is_seeded_and_within_its_bound():
     dev = radii / axle - 1.0
     assert np.all(np.abs(dev) <= 0.01 * spec.radius_spread_pct)
     assert np.std(dev) > 0.002  # a spread, not all alike
+
+
+def test_driven_wheels_are_the_papers_quarter_cars(codec, tmp_path):
+    """Two driven single wheel ends of the paper's load and drag are BusSimulator's two
+    quarter cars (the same equations, summed in another order)."""
+    truck = tmp_path / "paper-axle.yaml"
+    truck.write_text(
+        f"name: paper-axle\ntire_model: {CONFIG_DIR / 'paper-truck.yaml'}\n"
+        "radius_pressure_pct_per_pct: 0.3\nradius_spread_pct: 0.0\nfrontal_area_m2: 0.85\n"
+        "drag_coefficient: 0.25\naxles:\n  - {kind: drive, load_kg: 10400.0, "
+        "loaded_radius_m: 0.48, wheel_inertia_kgm2: 15.0, nominal_pressure_kpa: 820.0}\n")
+    prm = model.ModelParams().to_array()
+    omega0, _, _ = model.steady_state(14.0, 25.0, 8.2, prm)
+    drop = PressureEvent("drop", 2.0, 3.0, 0.2)
+    paper = Scenario(name="paper-axle", duration_s=5.0, step_s=1e-3,
+                     initial=InitialState(14.0, omega0, 25.0, 8.2),
+                     speed=SpeedProfile("constant", 14.0),
+                     controller=Controller(5000.0, 2000.0, 0.0, "true", 240.0),
+                     pressure_events=(drop,), noise=Noise(level=0.0),
+                     measurement=Measurement(period_s=1e-3))
+    cfg = load_service_config(CONFIG_DIR / "paper-truck-virtual.yaml")
+    ref = [r for r in BusSimulator(cfg, paper, background=False).truth_rows()
+           if r.location == 0x10]
+    # the controller's torque is the axle's: twice the gains and the limit
+    whole = dataclasses.replace(paper, vehicle=str(truck),
+                                controller=Controller(10000.0, 4000.0, 0.0, "true", 480.0))
+    _, rows = _truth(truck, whole, codec)
+    got = rows[0x00]
+    assert len(got) == len(ref) == 50
+    for r, g in zip(ref, got):
+        assert g.t_s == r.t_s
+        np.testing.assert_allclose([g.v_mps, g.omega_radps, g.temperature_degc,
+                                    g.pressure_kpa, g.radius_m],
+                                   [r.v_mps, r.omega_radps, r.temperature_degc,
+                                    r.pressure_kpa, r.radius_m], rtol=1e-9)
+        # the PID reads v - ref ~ 0: its torque carries kp times v's last bits
+        assert g.torque_nm == pytest.approx(r.torque_nm, abs=5000.0 * 1e-8 * 14.0)

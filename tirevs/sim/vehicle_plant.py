@@ -194,6 +194,7 @@ def vehicle_kernel(body, ends, tires, state, omega, temp, pts, interp, gains, j0
     v = state.v_mps
     integ = state.integral_nm
     prev_err = state.error_mps
+    v_fb = state.v_feedback_mps
     u = state.torque_nm
     p = np.empty(nt)
     w_s = np.empty(ne)
@@ -203,9 +204,10 @@ def vehicle_kernel(body, ends, tires, state, omega, temp, pts, interp, gains, j0
     for i in range(n):
         t = (j0 + i) * h
         _pressures(t, temp, tires, body.t0_degc, p)
-        err = speed_ref(t, pts, interp) - v
+        err = speed_ref(t, pts, interp) - v_fb
         u, integ = speed_control(err, prev_err, integ, gains, h)
         prev_err = err
+        v_fb = v  # the controller reads the speed one step late, as truck_kernel's does
         u_end = u / body.n_driven
         rec.v_mps[i] = v
         rec.torque_nm[i] = u
@@ -233,7 +235,7 @@ def vehicle_kernel(body, ends, tires, state, omega, temp, pts, interp, gains, j0
             omega[e] += h / 6.0 * (dw[0, e] + 2.0 * dw[1, e] + 2.0 * dw[2, e] + dw[3, e])
         for k in range(nt):
             temp[k] += h / 6.0 * (dt[0, k] + 2.0 * dt[1, k] + 2.0 * dt[2, k] + dt[3, k])
-    return ControllerState(v, integ, prev_err, v, u)
+    return ControllerState(v, integ, prev_err, v_fb, u)
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
