@@ -16,9 +16,10 @@ import pytest
 
 from tirevs import model
 from tirevs.config import CONFIG_DIR, load_service_config
+from tirevs.errors import ConfigError
 from tirevs.j1939.codec import Ccvs1Frame, Codec, Ebc2Frame, VdsFrame
 from tirevs.j1939.ids import PGN_CCVS1, PGN_EBC2, PGN_VDS, pgn_of, source_address_of
-from tirevs.sim import BusSimulator, PressureEvent, run_simulation
+from tirevs.sim import BusSimulator, PressureEvent, load_scenario, run_simulation
 from tirevs.sim.scenario import (
     Controller,
     InitialState,
@@ -250,3 +251,20 @@ def test_driven_wheels_are_the_papers_quarter_cars(codec, tmp_path):
                                     r.pressure_kpa, r.radius_m], rtol=1e-9)
         # the PID reads v - ref ~ 0: its torque carries kp times v's last bits
         assert g.torque_nm == pytest.approx(r.torque_nm, abs=5000.0 * 1e-8 * 14.0)
+
+
+@pytest.mark.parametrize("name", ["tractor-4x2-30min", "tractor-4x2-30min-paper-ar",
+                                  "tractor-trailer-30min", "tractor-trailer-diffusion-30min"])
+def test_the_truck_scenarios_load_and_name_real_tires(codec, name):
+    sc = load_scenario(CONFIG_DIR / "scenarios" / f"{name}.yaml")
+    sim = VehicleSimulator(load_vehicle(sc.vehicle), sc, codec)
+    a_r = 0.3 if name.endswith("paper-ar") else 0.015
+    assert sim.layout.params.radius_pressure_pct_per_pct == a_r
+    assert sim.duration_s == 1800.0
+    assert any(sim.tire_events)
+
+
+def test_an_event_on_a_tire_the_truck_lacks_is_one_clear_error(codec):
+    sc = _scenario(TRACTOR, 1.0, events=[TireEvent(tires=(0x22,), kind="step")])
+    with pytest.raises(ConfigError, match="no tire at location 0x22"):
+        VehicleSimulator(load_vehicle(TRACTOR), sc, codec)
