@@ -72,7 +72,7 @@ def _mean(rows, attr: str, t0: float, t1: float) -> float:
 
 def test_free_rolling_wheel_turns_at_v_over_its_radius_with_the_rolling_resistance_slip(codec):
     sim, rows = _truth(TRACTOR, _scenario(TRACTOR, 12.0), codec)
-    prm = sim._tires.prm[0]
+    prm = sim.layout.params.to_array()  # mu0, lam0 and C_f: every tire's
     for r in rows[0x00][50:]:  # the left steer tire: free rolling, single
         roll = r.omega_radps * r.wheel_radius_m
         # eq. (2) at the braking force that balances rolling resistance and shaft friction
