@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from pathlib import Path
 from typing import Sequence
@@ -101,18 +102,32 @@ def _cmd_observability(args: argparse.Namespace) -> int:
 
 
 def _add_bus_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("-i", "--interface", help="python-can interface (overrides the config's "
-                   "bus.interface), e.g. socketcan, virtual")
-    p.add_argument("-c", "--channel", help="channel (overrides bus.channel), e.g. vcan0, can0")
-    p.add_argument("-b", "--bitrate", type=int, help="bitrate (overrides bus.bitrate)")
+    """python-can's own bus arguments (those of ``python -m can.logger``), over the
+    config's ``bus`` section, over python-can's configuration (README, "Configuration")."""
+    from can.cli import add_bus_arguments
+
+    add_bus_arguments(p, group_title="bus arguments (python-can's; they override the "
+                      "config's bus section, which overrides CAN_INTERFACE, CAN_CHANNEL, "
+                      "CAN_BITRATE and python-can's config files such as ~/.canrc)")
+    for action in p._actions:  # python-can lists every interface in the usage line
+        if action.dest == "interface" and action.choices:
+            action.metavar = "INTERFACE"
+            action.help = ("python-can interface, one of " + ", ".join(action.choices)
+                           + "; if none is given anywhere, python-can's virtual bus")
+
+
+#: python-can's bus arguments beyond -i/-c/-b, as ``can.Bus`` keywords (can.cli's names)
+_BUS_KWARGS = ("fd", "data_bitrate", "timing")
 
 
 def _load_config(path: Path, args: argparse.Namespace):
     from tirevs.config import load_service_config
 
     cfg = load_service_config(path)
+    extra = {k: getattr(args, k) for k in _BUS_KWARGS if hasattr(args, k)}
+    extra.update(getattr(args, "bus_kwargs", None) or {})
     return cfg.with_bus(getattr(args, "interface", None), getattr(args, "channel", None),
-                        getattr(args, "bitrate", None))
+                        getattr(args, "bitrate", None), extra)
 
 
 def _add_simulate(sub: argparse._SubParsersAction) -> None:
@@ -153,7 +168,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             raise TirevsError("--duration must be > 0")
         sc = dataclasses.replace(sc, duration_s=args.duration)
     bus = None
-    if args.log is None or args.interface:
+    if args.log is None or getattr(args, "interface", None):
         from tirevs.daemon.bus import open_bus
 
         bus = open_bus(cfg.bus)
@@ -197,18 +212,19 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
         "10 s and on a warning change, and TIREVS_EST at the configured rate. Stops cleanly "
         "on SIGINT or SIGTERM (exit 0); SIGHUP reloads the configuration file (the warning "
         "thresholds, output rates, health and checkpoint periods; it logs what needs a "
-        "restart). A health line is logged periodically (-v to see it).")
+        "restart). Logs at INFO by default: the start, a health line every "
+        "service.health_period_s and the warnings (-q: warnings and errors only, -v: debug). "
+        "Under systemd it writes journald's priority prefixes and speaks sd_notify (READY, "
+        "WATCHDOG, STOPPING).")
     p.add_argument("config", type=Path, help="service configuration YAML")
     _add_bus_args(p)
     p.add_argument("--duration", type=float, help="stop after this many seconds")
-    p.set_defaults(func=_cmd_run)
+    p.set_defaults(func=_cmd_run, default_log_level=logging.INFO)
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from tirevs.daemon.run import run_service
 
-    if args.verbose == 0:
-        logging.getLogger("tirevs").setLevel(logging.INFO)
     cfg = _load_config(args.config, args)
     return run_service(cfg, duration_s=args.duration)
 
@@ -337,6 +353,51 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return main_replay(args)
 
 
+def _add_verbosity(p: argparse.ArgumentParser, dest_prefix: str = "") -> None:
+    """``-v``/``-q``, before the command (``dest_prefix`` empty) or after it: both count."""
+    p.add_argument("-v", "--verbose", action="count", dest=f"{dest_prefix}verbose",
+                   default=argparse.SUPPRESS if dest_prefix else 0,
+                   help="more log output: INFO, -vv DEBUG (tirevs run logs INFO already: "
+                   "-v gives DEBUG)")
+    p.add_argument("-q", "--quiet", action="count", dest=f"{dest_prefix}quiet",
+                   default=argparse.SUPPRESS if dest_prefix else 0,
+                   help="less log output: errors only (tirevs run: -q warnings and errors, "
+                   "-qq errors)")
+
+
+def _log_level(args: argparse.Namespace) -> int:
+    """The level of the tirevs loggers: the command's default (WARNING; INFO for ``run``),
+    10 lower per ``-v`` and 10 higher per ``-q``, wherever they are on the line."""
+    steps = (getattr(args, "quiet", 0) + getattr(args, "sub_quiet", 0)
+             - getattr(args, "verbose", 0) - getattr(args, "sub_verbose", 0))
+    base = getattr(args, "default_log_level", logging.WARNING)
+    return min(max(base + 10 * steps, logging.DEBUG), logging.CRITICAL)
+
+
+def _configure_logging(args: argparse.Namespace) -> None:
+    """Log to stderr, with journald's priority prefixes and no time stamp when stderr is
+    the journal (``JOURNAL_STREAM``); other libraries' records below WARNING only with -v.
+
+    Like ``logging.basicConfig``, it does nothing if the root logger has handlers already
+    (an embedding program's, or pytest's).
+    """
+    level = _log_level(args)
+    verbose = getattr(args, "verbose", 0) + getattr(args, "sub_verbose", 0)
+    handler = logging.StreamHandler(sys.stderr)
+    formatter = None
+    if os.environ.get("JOURNAL_STREAM"):
+        from tirevs.daemon.systemd import JournalFormatter, stderr_is_journal
+
+        if stderr_is_journal(sys.stderr):
+            formatter = JournalFormatter()
+    handler.setFormatter(formatter or logging.Formatter(
+        "%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    if not verbose:
+        handler.addFilter(lambda r: r.levelno >= logging.WARNING
+                          or r.name == "tirevs" or r.name.startswith("tirevs."))
+    logging.basicConfig(level=level, handlers=[handler])
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="tirevs",
@@ -345,8 +406,7 @@ def build_parser() -> argparse.ArgumentParser:
         "coefficient from J1939 wheel speed, vehicle speed and torque.")
     parser.add_argument("--version", action="version", version=f"tirevs {__version__}")
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
-    parser.add_argument("-v", "--verbose", action="count", default=0,
-                        help="more log output (-vv for debug)")
+    _add_verbosity(parser)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     _add_reproduce(sub)
     _add_observability(sub)
@@ -355,6 +415,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_demo(sub)
     _add_replay(sub)
     _add_health(sub)
+    for command in sub.choices.values():
+        _add_verbosity(command, dest_prefix="sub_")
     return parser
 
 
@@ -362,8 +424,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit code."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    level = logging.WARNING - 10 * min(args.verbose, 2)
-    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    _configure_logging(args)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

@@ -172,13 +172,16 @@ INPUT_MESSAGES = ("HRW", "EBC2", "CCVS1", "VDS", "EEC1", "ETC2")
 
 @dataclasses.dataclass(frozen=True, slots=True)
 class BusConfig:
-    """python-can bus arguments (``-i/-c/-b`` on the command line override them).
+    """python-can bus arguments, over python-can's own configuration and under the command
+    line (``-i/-c/-b``, ``--fd``, ``--timing``, ``--bus-kwargs``; see tirevs.daemon.bus).
 
+    A key left out (null) is taken from python-can's configuration (``CAN_INTERFACE``,
+    ``CAN_CHANNEL``, ``~/.canrc``, ...); with no interface anywhere, the virtual bus.
     ``kwargs`` are passed to ``can.Bus`` as they are (for example ``{fd: false}``).
     """
 
-    interface: str = "virtual"
-    channel: str = "tirevs"
+    interface: str | None = None
+    channel: str | None = None
     bitrate: int | None = None
     kwargs: dict = dataclasses.field(default_factory=dict)
 
@@ -440,12 +443,15 @@ class ServiceConfig:
         return load_model_params(self.resolve(self.truck))
 
     def with_bus(self, interface: str | None = None, channel: str | None = None,
-                 bitrate: int | None = None) -> "ServiceConfig":
-        """The command line's ``-i/-c/-b`` over the file's bus arguments."""
+                 bitrate: int | None = None,
+                 kwargs: Mapping[str, Any] | None = None) -> "ServiceConfig":
+        """The command line's ``-i/-c/-b`` and other bus arguments (``kwargs``, merged over
+        the file's ``bus.kwargs``) over the file's bus section."""
         bus = self.bus
         bus = dataclasses.replace(bus, interface=interface or bus.interface,
                                   channel=channel or bus.channel,
-                                  bitrate=bitrate if bitrate is not None else bus.bitrate)
+                                  bitrate=bitrate if bitrate is not None else bus.bitrate,
+                                  kwargs={**bus.kwargs, **(kwargs or {})})
         return dataclasses.replace(self, bus=bus)
 
 

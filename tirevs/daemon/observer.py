@@ -20,6 +20,7 @@ from tirevs.daemon.checkpointer import CheckpointWriter, learnt_states
 from tirevs.daemon.publisher import Publisher
 from tirevs.daemon.receive import Receiver
 from tirevs.daemon.reload import reload_config
+from tirevs.daemon.systemd import SystemdNotifier
 from tirevs.daemon.tuning import DAEMON_LOGGER, LOG_PERIOD_S
 from tirevs.engine.engine import Engine, WheelReport
 
@@ -89,6 +90,7 @@ class Observer:
         self.reload_requested = threading.Event()
         self.reloads = 0  #: configuration reloads done
         self.checkpointer: CheckpointWriter | None = None  #: set before start()
+        self.notifier: SystemdNotifier | None = None  #: set before start()
         self.thread: threading.Thread | None = None
         self._tick_s = tick_of(config)
         self._bad_input_seen: dict[str, int] = {}  # counts logged so far
@@ -120,6 +122,8 @@ class Observer:
             log.exception("observer thread failed; stopping")
             self._on_crash(f"observer: {type(exc).__name__}: {exc}")
         finally:
+            if self.notifier is not None:
+                self.notifier.stopping()
             try:
                 # the Notifier first, in every case: a bus shut down under a running
                 # Notifier makes every recv fail
@@ -146,6 +150,9 @@ class Observer:
         next_health = now_mono + self.config.service.health_period_s
         next_checkpoint = now_mono + self.config.service.checkpoint_period_s
         next_bad_input = now_mono + LOG_PERIOD_S
+        notifier = self.notifier
+        watchdog_s = notifier.watchdog_period_s if notifier is not None else None
+        next_watchdog = now_mono
         t_last: float | None = None
         rx_last = 0.0
         while not stop.is_set():
@@ -179,10 +186,17 @@ class Observer:
                 self.reload_requested.clear()
                 self._reload_config()
             self._receiver.watch(now_mono)
+            if watchdog_s is not None and now_mono >= next_watchdog:
+                # from this loop, so that systemd restarts a daemon whose estimation hangs
+                next_watchdog = now_mono + watchdog_s
+                notifier.watchdog()  # type: ignore[union-attr]
             if now_mono >= next_health:
                 next_health = now_mono + self.config.service.health_period_s
                 self._snapshot_stats()
-                log.info("%s", self._health_line())
+                line = self._health_line()
+                log.info("%s", line)
+                if notifier is not None:
+                    notifier.status(line)
             if now_mono >= next_bad_input:
                 next_bad_input = now_mono + LOG_PERIOD_S
                 self._log_bad_input()

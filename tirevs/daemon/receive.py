@@ -224,8 +224,9 @@ class Receiver:
         """Stop the Notifier, close the failing bus and open it again."""
         listener = self.listener
         if self._reopen_attempts == 0:
+            where = self.bus.channel_info if self.bus is not None else self._channel
             log.warning("CAN bus %s: %d receive errors in a row (%s); reopening it",
-                        self._channel, BUS_REOPEN_AFTER_ERRORS, listener.last_error)
+                        where, BUS_REOPEN_AFTER_ERRORS, listener.last_error)
         listener.halt.set()  # cut the Notifier thread's back-off short
         with self._lock:
             notifier, self._notifier = self._notifier, None

@@ -10,6 +10,7 @@ from typing import Any
 
 from tirevs.config import ServiceConfig, load_service_config
 from tirevs.daemon.service import Service
+from tirevs.daemon.systemd import SystemdNotifier
 from tirevs.daemon.tuning import DAEMON_LOGGER
 
 __all__ = ["install_signal_handlers", "run_service"]
@@ -50,7 +51,8 @@ def run_service(config: ServiceConfig | str | Path, *, interface: str | None = N
     Signal handlers are installed (and restored afterwards) when called from the main
     thread (SIGHUP reloads the configuration file, :meth:`Service.request_reload`). Returns
     0 after a requested stop, 1 if the service stopped itself on an internal error, which
-    is then logged as one line ``stopped on an internal error: ...``.
+    is then logged as one line ``stopped on an internal error: ...``. Under systemd with
+    ``Type=notify`` it speaks ``sd_notify`` (:class:`~tirevs.daemon.systemd.SystemdNotifier`).
 
     Raises
     ------
@@ -59,8 +61,9 @@ def run_service(config: ServiceConfig | str | Path, *, interface: str | None = N
     """
     if not isinstance(config, ServiceConfig):
         config = load_service_config(config)
+    notifier = SystemdNotifier.from_environment()
     service = Service(config.with_bus(interface, channel, bitrate),
-                      config_path=config.source or None)
+                      config_path=config.source or None, notifier=notifier)
     previous = None
     if threading.current_thread() is threading.main_thread():
         previous = install_signal_handlers(service)
@@ -71,6 +74,8 @@ def run_service(config: ServiceConfig | str | Path, *, interface: str | None = N
         if previous is not None:
             for sig, old in previous.items():
                 signal.signal(sig, old)
+        if notifier is not None:
+            notifier.close()
     if service.failure is not None:
         log.critical("stopped on an internal error: %s", service.failure)
         return 1

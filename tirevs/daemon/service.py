@@ -17,15 +17,17 @@ from collections.abc import Callable
 from pathlib import Path
 
 import can
+from can.interfaces.virtual import VirtualBus
 
 from tirevs.config import ServiceConfig
-from tirevs.daemon.bus import open_bus
+from tirevs.daemon.bus import log_virtual_bus, open_bus
 from tirevs.daemon.checkpointer import resume_from_checkpoint
 from tirevs.daemon.health import StatusWriter
 from tirevs.daemon.observer import STOP, Observer, ReportCallback
 from tirevs.daemon.publisher import Publisher
 from tirevs.daemon.receive import Receiver
 from tirevs.daemon.status import health_line, log_wheel_warning, wheel_health
+from tirevs.daemon.systemd import SystemdNotifier
 from tirevs.daemon.tuning import DAEMON_LOGGER, JOIN_TIMEOUT_S
 from tirevs.engine.engine import Engine, WheelReport
 from tirevs.errors import TirevsError
@@ -51,6 +53,10 @@ class Service:
     config_path : path, optional
         The file :meth:`request_reload` (SIGHUP) reads again; default ``config.source``, the
         file the configuration was loaded from (none: a reload only logs that it cannot).
+    notifier : SystemdNotifier, optional
+        Tells systemd ``READY=1`` once listening, ``WATCHDOG=1`` from the observer loop,
+        the health line as ``STATUS=`` and ``STOPPING=1`` (``tirevs run`` passes
+        :meth:`SystemdNotifier.from_environment`).
 
     Notes
     -----
@@ -61,8 +67,10 @@ class Service:
 
     def __init__(self, config: ServiceConfig, *, bus: can.BusABC | None = None,
                  clock: Callable[[], float] = time.monotonic,
-                 config_path: str | os.PathLike[str] | None = None) -> None:
+                 config_path: str | os.PathLike[str] | None = None,
+                 notifier: SystemdNotifier | None = None) -> None:
         self._clock = clock
+        self._notifier = notifier
         path = config_path if config_path is not None else (config.source or None)
         config_path = Path(path) if path is not None else None
         self._stop = threading.Event()
@@ -77,12 +85,14 @@ class Service:
         self._rx: queue.Queue = queue.Queue(maxsize=config.service.queue_size)
         self._receiver = Receiver(
             self._rx, clock, lambda: open_bus(config.bus, self._engine.can_filters()),
-            config.bus.channel, self._lifecycle, bus=bus, on_fatal=self._fail)
+            str(config.bus.channel or "the configured bus"), self._lifecycle, bus=bus,
+            on_fatal=self._fail)
         self._publisher = Publisher(clock, self._stop, lambda: self._receiver.bus,
                                     lambda: self.config.output.tire_period_s, self._crashed)
         self._observer = Observer(config, self._engine, self._rx, clock, self._stop,
                                   self._done, self._receiver, self._publisher, config_path,
                                   self.health_line, self._crashed, self._fail)
+        self._observer.notifier = notifier
         self._status: StatusWriter | None = None
         if config.service.status_file:
             self._status = StatusWriter(config.service.status_file, self.health,
@@ -147,6 +157,10 @@ class Service:
             self._status.start(name=f"tirevs-status for {bus.channel_info}")
         log.info("listening on %s; %d wheel(s), estimates at %g Hz", bus.channel_info,
                  len(self.config.wheels), self.config.output.estimate_rate_hz)
+        if self._receiver.owns_bus and isinstance(bus, VirtualBus):
+            log_virtual_bus(self.config.bus, bus)
+        if self._notifier is not None:
+            self._notifier.ready(f"listening on {bus.channel_info}")
 
     def request_stop(self) -> None:
         """Ask the service to stop; returns at once. Only sets the stop event, so it is safe

@@ -8,7 +8,7 @@ from typing import Any
 
 from tirevs.daemon.tuning import DAEMON_LOGGER
 from tirevs.engine.engine import WheelReport
-from tirevs.engine.warning import level_name
+from tirevs.engine.warning import EXTREME_UNDER, UNDER, level_name
 
 __all__ = ["health_line", "log_wheel_warning", "wheel_health"]
 
@@ -41,8 +41,11 @@ def health_line(h: Mapping[str, Any]) -> str:
 
 
 def log_wheel_warning(report: WheelReport) -> None:
-    """The engine's ``on_warning``: one line when a wheel's warning level changes."""
-    log.warning("wheel %s (location 0x%02X): %s, %.0f kPa (%.1f %% below reference)",
-                report.name, report.location,
-                level_name(report.warning),
-                report.estimate.pressure_pa / 1000.0, 100.0 * report.loss_fraction)
+    """The engine's ``on_warning``: one line when a wheel's warning level changes, at
+    WARNING for an under-pressure level and at INFO otherwise (a warning cleared, or the
+    level not available)."""
+    level = logging.WARNING if report.warning in (UNDER, EXTREME_UNDER) else logging.INFO
+    log.log(level, "wheel %s (location 0x%02X): %s, %.0f kPa (%.1f %% below reference)",
+            report.name, report.location,
+            level_name(report.warning),
+            report.estimate.pressure_pa / 1000.0, 100.0 * report.loss_fraction)
