@@ -46,6 +46,10 @@ service:
   # tmpfs, so the writes cost the flash nothing
   status_file: /run/tirevs/status.json
   status_period_s: 1.0
+  # Prometheus metrics beside it, with each status write, for node_exporter's textfile
+  # collector (--collector.textfile.directory=/run/tirevs); metrics_port: 9870, say, would also
+  # serve them over HTTP (pip install 'tirevs[metrics]')
+  metrics_file: /run/tirevs/tirevs.prom
   # the slow states (tire temperature and pressure) across restarts: persistent storage
   # (systemd's StateDirectory, the Docker volume tirevs-state), written every minute
   checkpoint_file: /var/lib/tirevs/checkpoint.json

@@ -52,3 +52,22 @@ def frames_from_sim(r, *, hrw_every=1, slow_every=5, rear_left_na=None):
                         ETC2.encode({"TransActualGearRatio": 1.0, "TransCurrentGear": 12})))
     out.sort(key=lambda f: f[0])
     return out
+
+
+def steady_drive(kmh: float = 50.4):
+    """(can.Message, period [s]) of a steady drive with all six input PGNs at their J1939
+    periods: 50.4 km/h with 76 % torque holds the paper's truck (configs/paper-truck-virtual.yaml)."""
+    import can
+
+    def message(name: str, **signals: float) -> can.Message:
+        msg = _DB.get_message_by_name(name)
+        data = msg.encode({s.name: signals.get(s.name, 0) for s in msg.signals})
+        return can.Message(arbitration_id=msg.frame_id & 0x1FFFFFFF, is_extended_id=True,
+                           data=data)
+    return [(message("HRW", FrontLeftWheelSpeed=kmh, FrontRightWheelSpeed=kmh,
+                     RearLeftWheelSpeed=kmh, RearRightWheelSpeed=kmh), 0.02),
+            (message("EEC1", ActualEnginePercentTorque=76.0, EngineSpeed=1200), 0.02),
+            (message("CCVS1", WheelBasedVehicleSpeed=kmh), 0.1),
+            (message("ETC2", TransActualGearRatio=1.0, TransCurrentGear=12), 0.1),
+            (message("EBC2", FrontAxleSpeed=kmh), 0.1),
+            (message("VDS", NavigationBasedVehicleSpeed=kmh), 1.0)]

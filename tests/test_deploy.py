@@ -50,6 +50,7 @@ INSTALL_CMD = "/opt/tirevs/bin/pip install --only-binary=:all: /wheels/tirevs-*.
 IMAGE_SHARE = "/usr/local/share/tirevs"
 IMAGE_CONFIG = "/etc/tirevs/tirevs.yaml"
 IMAGE_STATUS = "/run/tirevs/status.json"
+IMAGE_METRICS = "/run/tirevs/tirevs.prom"
 IMAGE_STATE = "/var/lib/tirevs/"
 IMAGE_NUMBA_CACHE = "/var/cache/tirevs/numba"
 ENTRYPOINT = ["tirevs", "run"]
@@ -149,7 +150,8 @@ def test_the_systemd_unit_verifies(tmp_path):
     assert "ExecStart=/opt/tirevs/bin/tirevs run /etc/tirevs/tirevs.yaml\n" in text
     assert re.search(r"^ExecStartPre=-\+/sbin/ip link set can0 up type can bitrate 250000",
                      text, re.MULTILINE)
-    for line in ("Type=simple", "User=tirevs", "Restart=on-failure", "CapabilityBoundingSet=",
+    for line in ("Type=notify", "WatchdogSec=", "User=tirevs", "Restart=on-failure",
+                 "CapabilityBoundingSet=",
                  "RuntimeDirectory=tirevs",
                  f"Environment=NUMBA_CACHE_DIR={IMAGE_NUMBA_CACHE}"):
         assert re.search(rf"^{re.escape(line)}", text, re.MULTILINE), line
@@ -247,6 +249,7 @@ class CleanInstall:
         self.config.write_text(GATEWAY_CONFIG.read_text()
                                .replace(IMAGE_SHARE, str(self.share))
                                .replace(IMAGE_STATUS, str(self.status))
+                               .replace(IMAGE_METRICS, str(self.run_dir / "tirevs.prom"))
                                .replace(IMAGE_STATE, f"{self.state_dir}/"))
         for d, _, files in os.walk(self.root):  # readable, like the image's files
             os.chmod(d, os.stat(d).st_mode | 0o555)

@@ -213,6 +213,7 @@ def gateway_config(folder: Path) -> Path:
     assert "/usr/local/share/tirevs/" in text and "/run/tirevs/status.json" in text
     text = text.replace("/usr/local/share/tirevs/", f"{ROOT}/").replace(
         "/run/tirevs/status.json", str(folder / "status.json")).replace(
+        "/run/tirevs/tirevs.prom", str(folder / "tirevs.prom")).replace(
         "/var/lib/tirevs/", f"{folder}/")
     path = folder / "tirevs.yaml"
     path.write_text(text)

@@ -351,6 +351,11 @@ class ServiceSettings:
     atomically every ``checkpoint_period_s`` and at shutdown, read at start and used if at
     most ``checkpoint_max_age_s`` old (see tirevs.engine.checkpoint). Unlike the status file it
     belongs on persistent storage, such as ``/var/lib/tirevs/checkpoint.json``.
+
+    ``metrics_file`` (an absolute path ending in ``.prom``; empty: none) gets the Prometheus
+    metrics with each status write, for node_exporter's textfile collector;
+    ``metrics_port`` (null: none) serves them over HTTP on ``metrics_address`` (needs the
+    ``metrics`` extra, prometheus-client). See tirevs.daemon.metrics.
     """
 
     queue_size: int = 10000
@@ -361,6 +366,9 @@ class ServiceSettings:
     checkpoint_file: str = ""
     checkpoint_period_s: float = 60.0
     checkpoint_max_age_s: float = 3600.0
+    metrics_file: str = ""
+    metrics_port: int | None = None
+    metrics_address: str = "127.0.0.1"
 
     def __post_init__(self) -> None:
         if self.queue_size < 1:
@@ -381,6 +389,14 @@ class ServiceSettings:
             raise ValueError("checkpoint_period_s must be > 0")
         if self.checkpoint_max_age_s <= 0:
             raise ValueError("checkpoint_max_age_s must be > 0")
+        if self.metrics_file and not (Path(self.metrics_file).is_absolute()
+                                      and self.metrics_file.endswith(".prom")):
+            raise ValueError("metrics_file must be an absolute path ending in .prom (the "
+                             f"textfile collector reads *.prom), got {self.metrics_file!r}")
+        if self.metrics_port is not None and not 0 <= self.metrics_port <= 65535:
+            raise ValueError("metrics_port must be 0-65535 (0: any free port)")
+        if not self.metrics_address:
+            raise ValueError("metrics_address must not be empty")
 
 
 @dataclasses.dataclass(frozen=True, slots=True)

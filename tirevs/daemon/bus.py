@@ -66,14 +66,22 @@ def _first_line(exc: BaseException) -> str:
     return text.splitlines()[0] if text else type(exc).__name__
 
 
-def _python_can_interface() -> str | None:
-    """The interface python-can's own configuration names (``can.rc``, the environment, its
-    config files), without validating it: :func:`can.util.load_config` does that."""
-    sources = (can.rc, can.util.load_environment_config(), can.util.load_file_config())
-    for source in sources:
-        name = source.get("interface") or source.get("bustype")
-        if name:
-            return str(name)
+def _python_can_sources() -> tuple[Mapping[str, Any], ...]:
+    """python-can's own configuration, highest first (``can.rc``, the environment, its
+    config files), unvalidated: :func:`can.util.load_config` validates and merges it."""
+    try:
+        return (can.rc, can.util.load_environment_config(), can.util.load_file_config())
+    except json.JSONDecodeError as exc:
+        raise TirevsError(f"cannot configure the CAN bus: CAN_CONFIG is not JSON: {exc}"
+                          ) from None
+
+
+def _named(key: str, given: Mapping[str, Any], sources: Sequence[Mapping[str, Any]]) -> Any:
+    """The value of ``key`` the highest level names (None: none does)."""
+    for source in (given, *sources):
+        value = source.get(key) or (source.get("bustype") if key == "interface" else None)
+        if value:
+            return value
     return None
 
 
@@ -83,26 +91,29 @@ def resolve_bus(bus: BusConfig) -> BusChoice:
     Raises
     ------
     TirevsError
-        One line if python-can's configuration cannot be read (``CAN_CONFIG`` not JSON) or
-        names an unknown interface.
+        One line naming the interface and channel if python-can's configuration cannot be
+        read (``CAN_CONFIG`` not JSON) or the interface is unknown.
     """
     given: dict[str, Any] = dict(bus.kwargs)
     for key in ("interface", "channel", "bitrate"):
         value = getattr(bus, key)
         if value is not None:
             given[key] = value
+    sources = _python_can_sources()
+    defaulted = _named("interface", given, sources) is None
+    if defaulted:
+        given["interface"] = "virtual"
     try:
-        defaulted = not given.get("interface") and _python_can_interface() is None
-        if defaulted:
-            given["interface"] = "virtual"
         resolved = dict(can.util.load_config(config=given))
-    except (can.CanError, json.JSONDecodeError, ValueError, TypeError) as exc:
-        raise TirevsError(f"cannot configure the CAN bus: {_first_line(exc)} (bus section, "
-                          "-i/-c/-b, CAN_INTERFACE/CAN_CHANNEL/CAN_CONFIG or a python-can "
-                          "config file such as ~/.canrc)") from None
+    except (can.CanError, ValueError, TypeError) as exc:
+        raise TirevsError(f"cannot open CAN interface {_named('interface', given, sources)!r} "
+                          f"channel {_named('channel', given, sources)!r}: {_first_line(exc)} "
+                          "(from the bus section, -i/-c/-b, CAN_INTERFACE/CAN_CHANNEL/"
+                          "CAN_CONFIG or python-can's config files such as ~/.canrc)"
+                          ) from None
     if resolved.get("interface") == "virtual" and resolved.get("channel") is None:
         resolved["channel"] = VIRTUAL_CHANNEL
-    return BusChoice(resolved, bool(defaulted))
+    return BusChoice(resolved, defaulted)
 
 
 def open_bus(bus: BusConfig,
@@ -131,7 +142,7 @@ def open_bus(bus: BusConfig,
 def log_virtual_bus(bus: BusConfig, opened: can.BusABC) -> None:
     """The daemon's one line at start when it runs on python-can's virtual bus ``opened``:
     a warning if that is only because nothing named a bus, else a note."""
-    if not bus.interface and _python_can_interface() is None:
+    if _named("interface", {"interface": bus.interface}, _python_can_sources()) is None:
         log.warning("no CAN bus configured (bus.interface, -i, CAN_INTERFACE or a python-can "
                     "config file such as ~/.canrc): running on python-can's virtual bus "
                     "(%s), which only buses of this process share", opened.channel_info)

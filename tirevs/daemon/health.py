@@ -79,7 +79,21 @@ def status_document(health: Mapping[str, Any], *, period_s: float, pid: int,
 
 
 def write_status(path: str | Path, document: Mapping[str, Any]) -> None:
-    """Write ``document`` as JSON to ``path`` atomically (temporary file, then rename).
+    """Write ``document`` as JSON to ``path`` atomically (:func:`write_atomically`).
+
+    Raises
+    ------
+    OSError
+        If the folder is missing or not writable; the temporary file is removed.
+    """
+    write_atomically(path, json.dumps(document, separators=(",", ":"),
+                                      default=str).encode("utf-8"))
+
+
+def write_atomically(path: str | Path, data: bytes) -> None:
+    """Replace ``path`` with ``data`` atomically: a temporary file beside it (a dot file
+    ending in ``.tmp``, which neither a reader nor node_exporter's ``*.prom`` glob picks up),
+    then a rename.
 
     The file is readable by everyone (mode 0644 before the umask), so that a health check
     running as another user can read it. No fsync: see the module notes.
@@ -90,7 +104,6 @@ def write_status(path: str | Path, document: Mapping[str, Any]) -> None:
         If the folder is missing or not writable; the temporary file is removed.
     """
     path = Path(path)
-    data = json.dumps(document, separators=(",", ":"), default=str).encode("utf-8")
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o644)
     try:
@@ -269,12 +282,13 @@ def status_file_of(config_path: str | Path) -> Path:
 
 
 class StatusWriter:
-    """The daemon's status thread: writes ``snapshot()`` to ``path`` every ``period_s``.
+    """The daemon's status thread: writes ``snapshot()`` to ``path`` every ``period_s``, and
+    its Prometheus metrics to ``metrics_path``.
 
     Parameters
     ----------
-    path : path
-        The status file (its folder must exist and be writable).
+    path : path or None
+        The status file (its folder must exist and be writable); None: none.
     snapshot : callable
         Returns the health dict; called on this thread, so it must be safe from any thread
         (:meth:`tirevs.daemon.service.Service.health` is).
@@ -283,6 +297,8 @@ class StatusWriter:
     done : threading.Event
         Set when the daemon has shut down: the thread writes once more (the final state)
         and ends.
+    metrics_path : path, optional
+        The metrics file (:func:`tirevs.daemon.metrics.metrics_text` of the same snapshot).
 
     Notes
     -----
@@ -291,31 +307,49 @@ class StatusWriter:
     waits for the file, and a file that stops changing is itself reported as unhealthy.
     """
 
-    def __init__(self, path: str | Path, snapshot: Callable[[], Mapping[str, Any]],
-                 period_s: float, done: threading.Event) -> None:
-        self.path = Path(path)
+    def __init__(self, path: str | Path | None, snapshot: Callable[[], Mapping[str, Any]],
+                 period_s: float, done: threading.Event,
+                 metrics_path: str | Path | None = None) -> None:
+        self.path = Path(path) if path else None
+        self.metrics_path = Path(metrics_path) if metrics_path else None
         self._snapshot = snapshot
         self.period_s = period_s
         self._done = done
         self._pid = os.getpid()
         self._boot = boot_id()
-        self._last_error: str | None = None
+        self._last_error: dict[Path | None, str] = {}  # the last error logged, per file
         self._thread: threading.Thread | None = None
 
+    def _files(self, health: Mapping[str, Any]) -> list[tuple[str, Path, bytes]]:
+        """(what, path, contents) of each file to write for one snapshot."""
+        out = []
+        if self.path is not None:
+            doc = status_document(health, period_s=self.period_s, pid=self._pid,
+                                  monotonic_s=time.monotonic(), time_s=time.time(),
+                                  boot=self._boot)
+            data = json.dumps(doc, separators=(",", ":"), default=str).encode("utf-8")
+            out.append(("status file", self.path, data))
+        if self.metrics_path is not None:
+            from tirevs.daemon.metrics import metric_families, metrics_text
+
+            text = metrics_text(metric_families(health))
+            out.append(("metrics file", self.metrics_path, text.encode("utf-8")))
+        return out
+
     def write(self) -> None:
-        """Write the status now; raises OSError."""
-        doc = status_document(self._snapshot(), period_s=self.period_s, pid=self._pid,
-                              monotonic_s=time.monotonic(), time_s=time.time(),
-                              boot=self._boot)
-        write_status(self.path, doc)
+        """Write the status and the metrics now; raises OSError."""
+        for _, path, data in self._files(self._snapshot()):
+            write_atomically(path, data)
 
     def check(self) -> None:
         """Write once at start-up; a :class:`TirevsError` naming the file if it cannot."""
-        try:
-            self.write()
-        except OSError as exc:
-            raise TirevsError(f"cannot write the status file {self.path} "
-                              f"(service.status_file): {exc.strerror or exc}") from None
+        for what, path, data in self._files(self._snapshot()):
+            try:
+                write_atomically(path, data)
+            except OSError as exc:
+                key = "service.status_file" if what == "status file" else "service.metrics_file"
+                raise TirevsError(f"cannot write the {what} {path} ({key}): "
+                                  f"{exc.strerror or exc}") from None
 
     def start(self, name: str = "tirevs-status") -> None:
         """Write the status now, then every period on a thread called ``name``."""
@@ -339,14 +373,22 @@ class StatusWriter:
 
     def _write_logged(self) -> None:
         try:
-            self.write()
-        except Exception as exc:  # a bug here must not stop the daemon; the file goes stale
+            files = self._files(self._snapshot())
+        except Exception as exc:  # a bug here must not stop the daemon; the files go stale
             text = f"{type(exc).__name__}: {exc}"
-            if text != self._last_error:  # once per distinct error, not every period
-                log.error("cannot write the status file %s: %s", self.path, text,
-                          exc_info=not isinstance(exc, OSError))
-            self._last_error = text
-        else:
-            if self._last_error is not None:
-                log.info("status file %s written again", self.path)
-                self._last_error = None
+            if text != self._last_error.get(None):  # once per distinct error
+                log.exception("cannot make the status for %s", self.path or self.metrics_path)
+            self._last_error[None] = text
+            return
+        self._last_error.pop(None, None)
+        for what, path, data in files:
+            try:
+                write_atomically(path, data)
+            except OSError as exc:
+                text = f"{type(exc).__name__}: {exc}"
+                if text != self._last_error.get(path):  # once per distinct error
+                    log.error("cannot write the %s %s: %s", what, path, text)
+                self._last_error[path] = text
+            else:
+                if self._last_error.pop(path, None) is not None:
+                    log.info("%s %s written again", what, path)

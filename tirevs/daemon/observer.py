@@ -91,6 +91,8 @@ class Observer:
         self.reloads = 0  #: configuration reloads done
         self.checkpointer: CheckpointWriter | None = None  #: set before start()
         self.notifier: SystemdNotifier | None = None  #: set before start()
+        #: set once READY=1 is sent: the watchdog's pings follow it
+        self.ready = threading.Event()
         self.thread: threading.Thread | None = None
         self._tick_s = tick_of(config)
         self._bad_input_seen: dict[str, int] = {}  # counts logged so far
@@ -186,7 +188,7 @@ class Observer:
                 self.reload_requested.clear()
                 self._reload_config()
             self._receiver.watch(now_mono)
-            if watchdog_s is not None and now_mono >= next_watchdog:
+            if watchdog_s is not None and now_mono >= next_watchdog and self.ready.is_set():
                 # from this loop, so that systemd restarts a daemon whose estimation hangs
                 next_watchdog = now_mono + watchdog_s
                 notifier.watchdog()  # type: ignore[union-attr]

@@ -23,6 +23,7 @@ from tirevs.config import ServiceConfig
 from tirevs.daemon.bus import log_virtual_bus, open_bus
 from tirevs.daemon.checkpointer import resume_from_checkpoint
 from tirevs.daemon.health import StatusWriter
+from tirevs.daemon.metrics import MetricsServer, start_metrics_server
 from tirevs.daemon.observer import STOP, Observer, ReportCallback
 from tirevs.daemon.publisher import Publisher
 from tirevs.daemon.receive import Receiver
@@ -94,9 +95,11 @@ class Service:
                                   self.health_line, self._crashed, self._fail)
         self._observer.notifier = notifier
         self._status: StatusWriter | None = None
-        if config.service.status_file:
-            self._status = StatusWriter(config.service.status_file, self.health,
-                                        config.service.status_period_s, self._done)
+        if config.service.status_file or config.service.metrics_file:
+            self._status = StatusWriter(config.service.status_file or None, self.health,
+                                        config.service.status_period_s, self._done,
+                                        metrics_path=config.service.metrics_file or None)
+        self._metrics_server: MetricsServer | None = None
 
     # ------------------------------------------------------------------ lifecycle
     @property
@@ -121,7 +124,8 @@ class Service:
         ------
         TirevsError
             If the bus cannot be opened (the message names the interface and channel), the
-            bus already has a Notifier, or the checkpoint's folder is not writable.
+            bus already has a Notifier, the status, metrics or checkpoint file cannot be
+            written, or the metrics endpoint cannot be served.
         RuntimeError
             If the service was started before.
         """
@@ -155,12 +159,36 @@ class Service:
                               f"{notifier_error}") from None
         if self._status is not None:
             self._status.start(name=f"tirevs-status for {bus.channel_info}")
+        self._serve_metrics()
         log.info("listening on %s; %d wheel(s), estimates at %g Hz", bus.channel_info,
                  len(self.config.wheels), self.config.output.estimate_rate_hz)
         if self._receiver.owns_bus and isinstance(bus, VirtualBus):
             log_virtual_bus(self.config.bus, bus)
         if self._notifier is not None:
             self._notifier.ready(f"listening on {bus.channel_info}")
+        self._observer.ready.set()
+
+    def _serve_metrics(self) -> None:
+        """Start the HTTP metrics endpoint of ``service.metrics_port``, if set; if it cannot
+        start, stop the service and raise :class:`TirevsError`."""
+        settings = self.config.service
+        if settings.metrics_port is None:
+            return
+        try:
+            server = start_metrics_server(settings.metrics_address, settings.metrics_port,
+                                          self.health)
+        except TirevsError:
+            self.stop()
+            raise
+        with self._lifecycle:
+            self._metrics_server = server
+        log.info("metrics on http://%s:%d/metrics", server.address, server.port)
+
+    @property
+    def metrics_port(self) -> int | None:
+        """The port of the HTTP metrics endpoint while it serves (None: none)."""
+        server = self._metrics_server
+        return server.port if server is not None else None
 
     def request_stop(self) -> None:
         """Ask the service to stop; returns at once. Only sets the stop event, so it is safe
@@ -229,6 +257,10 @@ class Service:
         if not self._done.wait(timeout):
             return False
         observer.join(JOIN_TIMEOUT_S)
+        with self._lifecycle:
+            server, self._metrics_server = self._metrics_server, None
+        if server is not None:
+            server.close()
         status_ended = self._status is None or self._status.join(JOIN_TIMEOUT_S)
         return not observer.is_alive() and status_ended
 

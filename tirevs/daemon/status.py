@@ -16,7 +16,9 @@ log = logging.getLogger(DAEMON_LOGGER)
 
 
 def wheel_health(report: WheelReport) -> dict[str, Any]:
-    """One wheel of :meth:`Service.health`: its validity, warning and estimate [kPa, degC]."""
+    """One wheel of :meth:`Service.health`: its validity, warning and estimate (pressure
+    [kPa], temperature [degC], effective rolling radius [m], rolling resistance coefficient
+    and pressure loss below the reference [-]; None while not valid)."""
     e = report.estimate
     valid = report.valid
     return {"name": report.name, "location": report.location, "valid": valid,
@@ -24,6 +26,9 @@ def wheel_health(report: WheelReport) -> dict[str, Any]:
             "warning_name": level_name(report.warning),
             "pressure_kpa": e.pressure_pa / 1000.0 if valid else None,
             "temperature_degc": e.temperature_degc if valid else None,
+            "radius_m": e.radius_m if valid else None,
+            "rolling_resistance": e.crr if valid else None,
+            "loss_fraction": report.loss_fraction if valid else None,
             "quality": report.quality}
 
 
