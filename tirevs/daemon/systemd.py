@@ -83,6 +83,9 @@ class SystemdNotifier:
         self._target = "\0" + address[1:] if address.startswith("@") else address
         self.watchdog_s = watchdog_s
         self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+        # never block the estimation loop on a busy service manager: a full socket queue
+        # drops that message (the next WATCHDOG=1 comes half a timeout later)
+        self._sock.setblocking(False)
         self._failed = False
         self.sent = 0  #: messages sent
 
@@ -112,7 +115,8 @@ class SystemdNotifier:
         return None if self.watchdog_s is None else self.watchdog_s / 2.0
 
     def notify(self, *lines: str) -> bool:
-        """Send ``lines`` (``KEY=VALUE``) as one datagram; False (logged once) if it fails."""
+        """Send ``lines`` (``KEY=VALUE``) as one datagram without waiting; False (logged
+        once) if it fails, the socket's queue full included."""
         try:
             self._sock.sendto("\n".join(lines).encode("utf-8"), self._target)
         except OSError as exc:
