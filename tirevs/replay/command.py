@@ -75,7 +75,7 @@ def _main_play(args: argparse.Namespace, config: ServiceConfig, out: TextIO) -> 
             signal.signal(s, h)
         bus.shutdown()
     print(f"sent {stats.frames_sent} frames in {stats.passes} pass(es) on "
-          f"{cfg.bus.interface} {cfg.bus.channel}; {stats.send_errors} send errors, "
+          f"{bus.channel_info}; {stats.send_errors} send errors, "
           f"{stats.error_frames_skipped} error frames skipped"
           + (", stopped" if stats.stopped else ""), file=out)
     return 0 if not stats.send_errors else 1
