@@ -167,3 +167,33 @@ def test_the_daemon_says_it_runs_on_the_virtual_bus(home, tmp_path, caplog, conf
     else:
         assert lines[0].levelno == logging.WARNING
         assert "no CAN bus configured" in lines[0].getMessage()
+
+
+def test_the_command_line_has_python_cans_bus_flags():
+    """The flags of ``python -m can.logger`` (can.cli.add_bus_arguments), declared by tirevs
+    so that --help need not import python-can: the two must not drift apart."""
+    import argparse
+
+    from can.cli import add_bus_arguments
+
+    theirs = argparse.ArgumentParser()
+    add_bus_arguments(theirs)
+    flags = {s for a in theirs._actions for s in a.option_strings} - {"-h", "--help"}
+    parser = cli.build_parser()
+    for command in ("run", "simulate"):
+        sub = parser._subparsers._group_actions[0].choices[command]  # type: ignore[union-attr]
+        ours = {s for a in sub._actions for s in a.option_strings}
+        assert flags <= ours, (command, flags - ours)
+
+
+def test_timing_and_fd_from_the_command_line(home, tmp_path):
+    cfg = config_file(tmp_path, {"interface": "socketcan", "channel": "can0"})
+    choice = resolve_bus(cli_bus(cfg, "--fd", "--timing", "f_clock=8000000", "brp=1",
+                                 "tseg1=5", "tseg2=2", "sjw=2", "nof_samples=1"))
+    assert choice.kwargs["fd"] is True
+    assert isinstance(choice.kwargs["timing"], can.BitTiming)
+    assert choice.kwargs["timing"].bitrate == 1_000_000  # 8 MHz / (1 + 5 + 2) / 1
+    with pytest.raises(TirevsError, match="--timing: incomplete bit timing"):
+        cli_bus(cfg, "--timing", "f_clock=8000000")
+    with pytest.raises(TirevsError, match="--bus-kwargs: expected KEY=VALUE, got 'oops'"):
+        cli_bus(cfg, "--bus-kwargs", "oops")

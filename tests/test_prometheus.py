@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import socket
 import threading
 import time
 import urllib.error
@@ -20,7 +21,7 @@ from framegen import steady_drive
 from tirevs.config import ServiceSettings, load_dataclass, load_service_config
 from tirevs.daemon.metrics import metric_families, metrics_text
 from tirevs.daemon.service import Service
-from tirevs.errors import ConfigError
+from tirevs.errors import ConfigError, TirevsError
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "paper-truck-virtual.yaml"
@@ -181,3 +182,22 @@ def test_the_text_format_escapes_labels_and_writes_nan_for_invalid_wheels():
 def test_metrics_settings_are_checked(key, value, message):
     with pytest.raises(ConfigError, match=rf"^x\.yaml: service\.{key}: .*{message}"):
         load_dataclass(ServiceSettings, {key: value}, "x.yaml", "service")
+
+
+def test_an_unwritable_metrics_file_or_a_taken_port_fails_the_start(tmp_path, channel):
+    svc = Service(metrics_config(channel, tmp_path / "no-such-dir" / "tirevs.prom"))
+    with pytest.raises(TirevsError, match=r"cannot write the metrics file .*no-such-dir.*"
+                       r"\(service\.metrics_file\)"):
+        svc.start()
+    assert svc.bus is None  # checked before the bus is opened
+    taken = socket.socket()
+    taken.bind(("127.0.0.1", 0))
+    taken.listen()
+    try:
+        port = taken.getsockname()[1]
+        svc = Service(metrics_config(channel, tmp_path / "tirevs.prom", port=port))
+        with pytest.raises(TirevsError, match=rf"cannot serve metrics on 127\.0\.0\.1:{port}"):
+            svc.start()
+        assert svc.stopped  # the threads it had started are gone again
+    finally:
+        taken.close()

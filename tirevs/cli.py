@@ -102,32 +102,68 @@ def _cmd_observability(args: argparse.Namespace) -> int:
 
 
 def _add_bus_args(p: argparse.ArgumentParser) -> None:
-    """python-can's own bus arguments (those of ``python -m can.logger``), over the
-    config's ``bus`` section, over python-can's configuration (README, "Configuration")."""
-    from can.cli import add_bus_arguments
+    """python-can's bus arguments, with the flags of ``can.cli.add_bus_arguments`` (those of
+    ``python -m can.logger``), over the config's ``bus`` section, over python-can's own
+    configuration (README, "Configuration"). Declared here rather than with can.cli, which
+    imports python-can and its interface table (0.1 s) for every command, ``--help`` and
+    ``tirevs health`` included; python-can converts the values (:func:`_bus_overrides`)."""
+    g = p.add_argument_group(
+        "bus arguments (python-can's; they override the config's bus section, which "
+        "overrides CAN_INTERFACE, CAN_CHANNEL, CAN_BITRATE and python-can's config files "
+        "such as ~/.canrc; with no interface anywhere, python-can's virtual bus)")
+    g.add_argument("-c", "--channel", help="channel, e.g. can0, vcan0")
+    g.add_argument("-i", "--interface", help="python-can interface, e.g. socketcan, "
+                   "virtual, pcan, kvaser")
+    g.add_argument("-b", "--bitrate", type=int, help="bitrate [bit/s]")
+    g.add_argument("--fd", action="store_true", default=None, help="CAN FD")
+    g.add_argument("--data-bitrate", type=int, help="CAN FD data phase bitrate [bit/s]")
+    g.add_argument("--timing", nargs="+", metavar="KEY=VALUE",
+                   help="bit timing, e.g. f_clock=8000000 brp=1 tseg1=5 tseg2=2 sjw=2 "
+                   "nof_samples=1 (the fields of python-can's BitTiming or BitTimingFd)")
+    g.add_argument("--bus-kwargs", nargs="+", metavar="KEY=VALUE",
+                   help="more keyword arguments of the interface's bus class, e.g. "
+                   "receive_own_messages=False")
 
-    add_bus_arguments(p, group_title="bus arguments (python-can's; they override the "
-                      "config's bus section, which overrides CAN_INTERFACE, CAN_CHANNEL, "
-                      "CAN_BITRATE and python-can's config files such as ~/.canrc)")
-    for action in p._actions:  # python-can lists every interface in the usage line
-        if action.dest == "interface" and action.choices:
-            action.metavar = "INTERFACE"
-            action.help = ("python-can interface, one of " + ", ".join(action.choices)
-                           + "; if none is given anywhere, python-can's virtual bus")
+
+def _key_values(option: str, items: Sequence[str] | None) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for item in items or ():
+        key, sep, value = item.partition("=")
+        if not sep or not key.isidentifier():
+            raise TirevsError(f"{option}: expected KEY=VALUE, got {item!r}")
+        out[key] = value
+    return out
 
 
-#: python-can's bus arguments beyond -i/-c/-b, as ``can.Bus`` keywords (can.cli's names)
-_BUS_KWARGS = ("fd", "data_bitrate", "timing")
+def _bus_overrides(args: argparse.Namespace) -> dict:
+    """``--fd``, ``--data-bitrate``, ``--timing`` and ``--bus-kwargs`` as ``can.Bus``
+    keywords; strings stay strings: python-can's ``load_config`` casts them and makes the
+    timing keys a ``BitTiming``, as for its own config files."""
+    out: dict = {}
+    if getattr(args, "fd", None):
+        out["fd"] = True
+    if getattr(args, "data_bitrate", None) is not None:
+        out["data_bitrate"] = args.data_bitrate
+    out.update(_key_values("--timing", getattr(args, "timing", None)))
+    out.update(_key_values("--bus-kwargs", getattr(args, "bus_kwargs", None)))
+    return out
 
 
 def _load_config(path: Path, args: argparse.Namespace):
     from tirevs.config import load_service_config
 
     cfg = load_service_config(path)
-    extra = {k: getattr(args, k) for k in _BUS_KWARGS if hasattr(args, k)}
-    extra.update(getattr(args, "bus_kwargs", None) or {})
-    return cfg.with_bus(getattr(args, "interface", None), getattr(args, "channel", None),
-                        getattr(args, "bitrate", None), extra)
+    cfg = cfg.with_bus(getattr(args, "interface", None), getattr(args, "channel", None),
+                       getattr(args, "bitrate", None), _bus_overrides(args))
+    if getattr(args, "timing", None):
+        from tirevs.daemon.bus import resolve_bus
+
+        if "timing" not in resolve_bus(cfg.bus).kwargs:
+            raise TirevsError("--timing: incomplete bit timing: give f_clock, brp, tseg1, "
+                              "tseg2, sjw and nof_samples (CAN FD: f_clock and nom_brp, "
+                              "nom_tseg1, nom_tseg2, nom_sjw, data_brp, data_tseg1, "
+                              "data_tseg2, data_sjw)")
+    return cfg
 
 
 def _add_simulate(sub: argparse._SubParsersAction) -> None:
@@ -390,6 +426,7 @@ def _configure_logging(args: argparse.Namespace) -> None:
 
         if stderr_is_journal(sys.stderr):
             formatter = JournalFormatter()
+            logging.captureWarnings(True)  # Python's warnings too get their priority
     handler.setFormatter(formatter or logging.Formatter(
         "%(asctime)s %(levelname)s %(name)s: %(message)s"))
     if not verbose:
