@@ -17,15 +17,18 @@ from collections.abc import Callable
 from pathlib import Path
 
 import can
+from can.interfaces.virtual import VirtualBus
 
 from tirevs.config import ServiceConfig
-from tirevs.daemon.bus import open_bus
+from tirevs.daemon.bus import log_virtual_bus, open_bus
 from tirevs.daemon.checkpointer import resume_from_checkpoint
 from tirevs.daemon.health import StatusWriter
+from tirevs.daemon.metrics import MetricsServer, start_metrics_server
 from tirevs.daemon.observer import STOP, Observer, ReportCallback
 from tirevs.daemon.publisher import Publisher
 from tirevs.daemon.receive import Receiver
 from tirevs.daemon.status import health_line, log_wheel_warning, wheel_health
+from tirevs.daemon.systemd import SystemdNotifier
 from tirevs.daemon.tuning import DAEMON_LOGGER, JOIN_TIMEOUT_S
 from tirevs.engine.engine import Engine, WheelReport
 from tirevs.errors import TirevsError
@@ -51,6 +54,10 @@ class Service:
     config_path : path, optional
         The file :meth:`request_reload` (SIGHUP) reads again; default ``config.source``, the
         file the configuration was loaded from (none: a reload only logs that it cannot).
+    notifier : SystemdNotifier, optional
+        Tells systemd ``READY=1`` once listening, ``WATCHDOG=1`` from the observer loop,
+        the health line as ``STATUS=`` and ``STOPPING=1`` (``tirevs run`` passes
+        :meth:`SystemdNotifier.from_environment`).
 
     Notes
     -----
@@ -61,8 +68,10 @@ class Service:
 
     def __init__(self, config: ServiceConfig, *, bus: can.BusABC | None = None,
                  clock: Callable[[], float] = time.monotonic,
-                 config_path: str | os.PathLike[str] | None = None) -> None:
+                 config_path: str | os.PathLike[str] | None = None,
+                 notifier: SystemdNotifier | None = None) -> None:
         self._clock = clock
+        self._notifier = notifier
         path = config_path if config_path is not None else (config.source or None)
         config_path = Path(path) if path is not None else None
         self._stop = threading.Event()
@@ -77,16 +86,20 @@ class Service:
         self._rx: queue.Queue = queue.Queue(maxsize=config.service.queue_size)
         self._receiver = Receiver(
             self._rx, clock, lambda: open_bus(config.bus, self._engine.can_filters()),
-            config.bus.channel, self._lifecycle, bus=bus, on_fatal=self._fail)
+            str(config.bus.channel or "the configured bus"), self._lifecycle, bus=bus,
+            on_fatal=self._fail)
         self._publisher = Publisher(clock, self._stop, lambda: self._receiver.bus,
                                     lambda: self.config.output.tire_period_s, self._crashed)
         self._observer = Observer(config, self._engine, self._rx, clock, self._stop,
                                   self._done, self._receiver, self._publisher, config_path,
                                   self.health_line, self._crashed, self._fail)
+        self._observer.notifier = notifier
         self._status: StatusWriter | None = None
-        if config.service.status_file:
-            self._status = StatusWriter(config.service.status_file, self.health,
-                                        config.service.status_period_s, self._done)
+        if config.service.status_file or config.service.metrics_file:
+            self._status = StatusWriter(config.service.status_file or None, self.health,
+                                        config.service.status_period_s, self._done,
+                                        metrics_path=config.service.metrics_file or None)
+        self._metrics_server: MetricsServer | None = None
 
     # ------------------------------------------------------------------ lifecycle
     @property
@@ -111,7 +124,8 @@ class Service:
         ------
         TirevsError
             If the bus cannot be opened (the message names the interface and channel), the
-            bus already has a Notifier, or the checkpoint's folder is not writable.
+            bus already has a Notifier, the status, metrics or checkpoint file cannot be
+            written, or the metrics endpoint cannot be served.
         RuntimeError
             If the service was started before.
         """
@@ -145,8 +159,36 @@ class Service:
                               f"{notifier_error}") from None
         if self._status is not None:
             self._status.start(name=f"tirevs-status for {bus.channel_info}")
+        self._serve_metrics()
         log.info("listening on %s; %d wheel(s), estimates at %g Hz", bus.channel_info,
                  len(self.config.wheels), self.config.output.estimate_rate_hz)
+        if self._receiver.owns_bus and isinstance(bus, VirtualBus):
+            log_virtual_bus(self.config.bus, bus)
+        if self._notifier is not None:
+            self._notifier.ready(f"listening on {bus.channel_info}")
+        self._observer.ready.set()
+
+    def _serve_metrics(self) -> None:
+        """Start the HTTP metrics endpoint of ``service.metrics_port``, if set; if it cannot
+        start, stop the service and raise :class:`TirevsError`."""
+        settings = self.config.service
+        if settings.metrics_port is None:
+            return
+        try:
+            server = start_metrics_server(settings.metrics_address, settings.metrics_port,
+                                          self.health)
+        except TirevsError:
+            self.stop()
+            raise
+        with self._lifecycle:
+            self._metrics_server = server
+        log.info("metrics on http://%s:%d/metrics", server.address, server.port)
+
+    @property
+    def metrics_port(self) -> int | None:
+        """The port of the HTTP metrics endpoint while it serves (None: none)."""
+        server = self._metrics_server
+        return server.port if server is not None else None
 
     def request_stop(self) -> None:
         """Ask the service to stop; returns at once. Only sets the stop event, so it is safe
@@ -215,6 +257,10 @@ class Service:
         if not self._done.wait(timeout):
             return False
         observer.join(JOIN_TIMEOUT_S)
+        with self._lifecycle:
+            server, self._metrics_server = self._metrics_server, None
+        if server is not None:
+            server.close()
         status_ended = self._status is None or self._status.join(JOIN_TIMEOUT_S)
         return not observer.is_alive() and status_ended
 
