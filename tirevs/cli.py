@@ -337,6 +337,56 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return main_replay(args)
 
 
+def _add_fleet(sub: argparse._SubParsersAction) -> None:
+    from tirevs.logs import FORMATS
+
+    p = sub.add_parser(
+        "fleet", help="replay a fleet's logs on a Dask cluster into one Parquet dataset",
+        description="Replay every log as one task on a Dask cluster (a local one, one worker "
+        "per core, unless --scheduler or Dask's configuration names one), each through the "
+        "same replay as 'tirevs replay', into one Parquet dataset partitioned by truck and "
+        "day (OUT/estimates, warnings, inputs, tires, summaries) and a fleet report "
+        "(OUT/fleet-report.txt). A log that fails is reported and the others go on; logs "
+        "done before (same content, same configuration) are skipped. Needs the 'fleet' "
+        "extra (dask[distributed], pyarrow). Logs, configurations and OUT must be visible "
+        "to every worker under the same paths.")
+    p.add_argument("config", type=Path, metavar="CONFIG",
+                   help="a service configuration for every truck, or a fleet file (YAML with "
+                   "a 'fleet' key: config, pattern like '{truck}_{day}.log*', trucks: id -> "
+                   "config, folders: folder -> config)")
+    p.add_argument("logs", nargs="+", metavar="LOG",
+                   help="logs, or folders searched for logs (as 'tirevs replay' reads); "
+                   "names '<truck>_<YYYY-MM-DD>.<ext>' give truck and day")
+    p.add_argument("-o", "--out", default="fleet-out", help="dataset folder "
+                   "(default: %(default)s)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="a running Dask scheduler, e.g. tcp://10.0.0.5:8786 (default: Dask's "
+                   "'scheduler-address' configuration or DASK_SCHEDULER_ADDRESS, else a "
+                   "local cluster)")
+    p.add_argument("-w", "--workers", type=int,
+                   help="worker processes of the local cluster (default: one per core)")
+    p.add_argument("--dashboard", default=":8787", metavar="[HOST]:PORT",
+                   help="the local cluster's dashboard (needs bokeh; '' for none; default: "
+                   "%(default)s)")
+    p.add_argument("--format", choices=FORMATS, help="log format, instead of detecting it")
+    p.add_argument("--strict", action="store_true",
+                   help="a malformed line fails its log's task")
+    p.add_argument("--force", action="store_true", help="replay logs done before too")
+    p.set_defaults(func=_cmd_fleet)
+
+
+def _cmd_fleet(args: argparse.Namespace) -> int:
+    import os
+
+    # Dask's own logging (its processes read it from the environment when they start):
+    # task failures are in the report; -v shows Dask's warnings, -vv its progress
+    os.environ.setdefault("DASK_LOGGING__DISTRIBUTED",
+                          ("critical", "warning", "info")[min(args.verbose, 2)])
+    from tirevs.fleet.command import main_fleet
+
+    return main_fleet(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="tirevs",
@@ -354,6 +404,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run(sub)
     _add_demo(sub)
     _add_replay(sub)
+    _add_fleet(sub)
     _add_health(sub)
     return parser
 
