@@ -28,7 +28,7 @@ def require_dask() -> None:
 
 @contextlib.contextmanager
 def connect(scheduler: str | None = None, workers: int | None = None,
-            dashboard_address: str | None = ":8787") -> Iterator[Any]:
+            dashboard_address: str = ":8787") -> Iterator[Any]:
     """A ``distributed.Client``, closed (and its local cluster shut down) on exit.
 
     Parameters
@@ -39,8 +39,9 @@ def connect(scheduler: str | None = None, workers: int | None = None,
     workers : int, optional
         Worker processes of the local cluster (default: one per core); with a scheduler,
         an error (the cluster has the workers it has).
-    dashboard_address : str, optional
-        Where the local cluster serves its dashboard (needs bokeh; None: none).
+    dashboard_address : str
+        Where the local cluster serves its dashboard (needs bokeh) and its HTTP endpoints;
+        ``":0"``: any free port.
     """
     require_dask()
     import dask

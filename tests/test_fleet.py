@@ -1,0 +1,217 @@
+"""tirevs fleet on a LocalCluster of 2 workers: 20 logs of 6 trucks with two configurations
+(a truck's own entry, a folder's), one corrupt and one truncated; the Parquet rows of each log
+equal the CSV rows of ``tirevs replay``; the bad logs fail alone; a rerun does no work."""
+
+from __future__ import annotations
+
+import csv
+import gzip
+import math
+import os
+import random
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("distributed", reason="tirevs fleet needs dask[distributed] "
+                    "(pip install -e '.[fleet]')")
+pytest.importorskip("pyarrow", reason="tirevs fleet needs pyarrow (pip install -e '.[fleet]')")
+
+import pyarrow.compute as pc  # noqa: E402
+
+from tirevs.cli import main  # noqa: E402
+from tirevs.config import load_service_config  # noqa: E402
+from tirevs.errors import ConfigError, TirevsError  # noqa: E402
+from tirevs.fleet import load_fleet, run_fleet  # noqa: E402
+from tirevs.fleet.cluster import connect  # noqa: E402
+from tirevs.fleet.report import fleet_report  # noqa: E402
+from tirevs.fleet.tables import read_table  # noqa: E402
+from tirevs.replay import replay  # noqa: E402
+from tirevs.replay.outputs import CSV_COLUMNS  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "configs" / "paper-truck-virtual.yaml"
+TRACTOR = ROOT / "configs" / "tractor-4x2-socketcan.yaml"
+STEADY = ROOT / "tests" / "fixtures" / "steady.log.gz"
+DAYS = ("2023-11-14", "2023-11-15", "2023-11-16")
+pytestmark = pytest.mark.timeout(180)
+
+
+def _shifted(lines: list[str], dt_s: float, keep: float) -> str:
+    """A candump -L log moved by ``dt_s`` and cut to its first ``keep`` fraction of lines
+    (another drive of the same kind: other bytes, other times)."""
+    out = []
+    for line in lines[: int(len(lines) * keep)]:
+        stamp, rest = line.split(") ", 1)
+        out.append(f"({float(stamp[1:]) + dt_s:.6f}) {rest}")
+    return "\n".join(out) + "\n"
+
+
+@pytest.fixture(scope="module")
+def fleet_dir(tmp_path_factory):
+    """20 logs: trucks T01-T04 (paper truck; T04 in depot-b, whose folder entry gives the
+    tractor config), T05 (tractor by its own entry), T06; a corrupt and a truncated log."""
+    from tirevs.sim import load_scenario, run_simulation
+
+    root = tmp_path_factory.mktemp("fleet")
+    sim_log = root / "sim.log"
+    scen = load_scenario(ROOT / "configs" / "scenarios" / "paper.yaml", {"duration_s": 20.0})
+    run_simulation(load_service_config(PAPER), scen, log_path=sim_log, seed=3)
+    bases = [gzip.open(STEADY, "rt").read().splitlines(), sim_log.read_text().splitlines()]
+    sim_log.unlink()
+    logs = root / "logs"
+    (logs / "depot-b").mkdir(parents=True)
+    k = 0
+    for truck in ("T01", "T02", "T03", "T04", "T05", "T06"):
+        folder = logs / "depot-b" if truck == "T04" else logs
+        for d, day in enumerate(DAYS):
+            base = bases[k % 2]
+            (folder / f"{truck}_{day}.log").write_text(
+                _shifted(base, 86400.0 * d + 3600.0 * k, 0.6 + 0.4 * (k % 3) / 2))
+            k += 1
+    rng = random.Random(5)
+    (logs / "T07_2023-11-14.log").write_bytes(bytes(rng.randrange(256) for _ in range(4000)))
+    whole = gzip.compress(_shifted(bases[1], 0.0, 1.0).encode())
+    (logs / "T08_2023-11-14.log.gz").write_bytes(whole[: len(whole) // 2])
+    (root / "fleet.yaml").write_text(
+        f"fleet:\n  config: {PAPER}\n  pattern: '{{truck}}_{{day}}.log*'\n"
+        f"  trucks:\n    T05: {TRACTOR}\n  folders:\n    logs/depot-b: {TRACTOR}\n")
+    return root
+
+
+@pytest.fixture(scope="module")
+def client():
+    with connect(workers=2, dashboard_address=":0") as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def first_run(fleet_dir, client):
+    fleet = load_fleet(fleet_dir / "fleet.yaml")
+    out = fleet_dir / "out"
+    return fleet, out, run_fleet(client, fleet, [fleet_dir / "logs"], out_dir=out)
+
+
+def _csv_rows(path: Path) -> list[tuple]:
+    def num(x: str) -> float | None:
+        return float(x) if x != "" else None
+
+    rows = []
+    with open(path, newline="") as f:
+        for r in csv.DictReader(f):
+            rows.append((float(r["timestamp"]), r["wheel"], int(r["tire_location"]),
+                         r["valid"] == "1", r["reason"], num(r["pressure_kpa"]),
+                         num(r["temperature_degc"]), num(r["radius_m"]), num(r["crr"]),
+                         int(r["warning"]), num(r["loss_fraction"]), int(r["quality"]),
+                         num(r["v_mps"]), num(r["omega_radps"])))
+    return rows
+
+
+def test_fleet_rows_equal_replay_csv(first_run, fleet_dir, tmp_path):
+    fleet, out, run = first_run
+    assert len(run.replayed) == 18 and not run.skipped and run.workers == 2
+    # both workers took part: the tasks ran in two processes
+    assert len({r.worker_pid for r in run.replayed}) == 2
+    est = read_table(out, "estimates")
+    summaries = read_table(out, "summaries").to_pylist()
+    assert len(summaries) == 18
+    by_log = {Path(s["log"]).name: s for s in summaries}
+    for log in fleet.match([fleet_dir / "logs"]):
+        if log.truck in ("T07", "T08"):
+            continue
+        s = by_log[log.path.name]
+        assert (s["truck"], s["day"]) == (log.truck, log.day)
+        [want] = replay(log.config, [log.path], out_dir=tmp_path / log.truck, jobs=1)
+        assert want.frames == s["frames"] and want.estimates_written == s["estimates_written"]
+        got = est.filter(pc.equal(est["log_key"], s["log_key"]))
+        assert set(got["truck"].to_pylist()) == {log.truck}
+        assert set(got["day"].to_pylist()) == {log.day}
+        rows = list(zip(*(got[c].to_pylist() for c in CSV_COLUMNS)))
+        expected = _csv_rows(Path(want.csv_path))
+        assert len(expected) > 100
+        assert rows == expected, log.path.name
+
+
+def test_fleet_configs_per_truck_and_folder(first_run):
+    _, out, _ = first_run
+    tires = read_table(out, "tires").to_pylist()
+    locations = {}
+    for r in tires:
+        locations.setdefault(r["truck"], set()).add(r["tire_location"])
+    # the tractor config monitors 0x10 and 0x13, the paper truck 0x10 and 0x11
+    assert locations == {"T01": {0x10, 0x11}, "T02": {0x10, 0x11}, "T03": {0x10, 0x11},
+                         "T04": {0x10, 0x13}, "T05": {0x10, 0x13}, "T06": {0x10, 0x11}}
+    for r in tires:
+        assert r["valid_rows"] > 0
+        if r["truck"] not in ("T04", "T05"):
+            # the paper's 8.2 bar tire (the logs' plant), estimated with its own truck
+            assert r["valid_rows"] == r["rows"]
+            assert 800.0 < r["pressure_mean_kpa"] < 850.0
+
+
+def test_fleet_failures_isolated_and_reported(first_run):
+    _, out, run = first_run
+    failed = {Path(f.log).name: f.error for f in run.failures}
+    assert set(failed) == {"T07_2023-11-14.log", "T08_2023-11-14.log.gz"}
+    assert failed["T07_2023-11-14.log"].startswith("LogFormatError: ")
+    assert "unknown log format" in failed["T07_2023-11-14.log"]
+    assert failed["T08_2023-11-14.log.gz"].startswith("LogTruncatedError: ")
+    report = fleet_report(out, run)
+    assert "failed: 2 logs" in report and "T08_2023-11-14.log.gz (truck T08)" in report
+    assert "truck T05: 3 logs" in report
+    assert "tire rear-right (location 0x13)" in report
+    assert "input HRW: available" in report
+    # nothing of a failed log in the dataset, no marker: a rerun tries it again
+    trucks = set(read_table(out, "summaries")["truck"].to_pylist())
+    assert trucks == {"T01", "T02", "T03", "T04", "T05", "T06"}
+
+
+def test_fleet_rerun_does_no_work(first_run, fleet_dir, client):
+    fleet, out, run = first_run
+    files = sorted(p for p in out.rglob("*.parquet"))
+    stamps = [p.stat().st_mtime_ns for p in files]
+    again = run_fleet(client, fleet, [fleet_dir / "logs"], out_dir=out)
+    assert not again.replayed and len(again.skipped) == 18
+    # known by size, time and configuration: no task was even submitted
+    assert {r.worker_pid for r in again.skipped} == {0}
+    assert len(again.failures) == 2
+    assert sorted(out.rglob("*.parquet")) == files
+    assert [p.stat().st_mtime_ns for p in files] == stamps
+    # a log touched but not changed: its task hashes it and finds it done
+    one = fleet_dir / "logs" / "T02_2023-11-15.log"
+    os.utime(one, ns=(one.stat().st_atime_ns, one.stat().st_mtime_ns + 10**9))
+    third = run_fleet(client, fleet, [one], out_dir=out)
+    [r] = third.results
+    assert r.status == "skipped" and r.worker_pid != 0 and not math.isnan(r.task_s)
+    assert [p.stat().st_mtime_ns for p in files] == stamps
+
+
+def test_fleet_command_line(fleet_dir, tmp_path, capsys):
+    logs = [fleet_dir / "logs" / "T01_2023-11-14.log", fleet_dir / "logs" / "T07_2023-11-14.log"]
+    rc = main(["fleet", str(PAPER), *map(str, logs), "-o", str(tmp_path / "o"), "-w", "1",
+               "--dashboard", ":0"])
+    cap = capsys.readouterr()
+    assert rc == 1
+    assert "1 logs replayed, 0 skipped (done before), 1 failed" in cap.out
+    assert "T07_2023-11-14.log: failed: LogFormatError" in cap.err
+    report = (tmp_path / "o" / "fleet-report.txt").read_text()
+    assert "truck T01: 1 logs" in report and "failed: 1 logs" in report
+
+
+def test_fleet_file_errors(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(f"fleet:\n  config: {PAPER}\n  truks: {{}}\n")
+    with pytest.raises(ConfigError, match="fleet.truks: unknown key"):
+        load_fleet(bad)
+    good = tmp_path / "good.yaml"
+    good.write_text(f"fleet:\n  config: {PAPER}\n  pattern: '{{truck}}_{{day}}.log'\n")
+    fleet = load_fleet(good)
+    (tmp_path / "odd-name.log").write_text("")
+    with pytest.raises(TirevsError, match="does not fit the fleet's pattern"):
+        fleet.match([tmp_path / "odd-name.log"])
+    (tmp_path / "T1_2023-13-01.log").write_text("")
+    with pytest.raises(TirevsError, match="is not a date"):
+        fleet.match([tmp_path / "T1_2023-13-01.log"])
+    (tmp_path / "T1_20231101.log").write_text("")
+    [log] = fleet.match([tmp_path / "T1_20231101.log"])
+    assert (log.truck, log.day) == ("T1", "2023-11-01")
