@@ -28,6 +28,7 @@ skipped by the index, no task submitted) and a no-op task's round trip are print
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import sys
 import tempfile
@@ -58,7 +59,7 @@ def _line(name: str, frames: int, logs: int, seconds: float) -> None:
 def _fleet(fleet, logs_dir: Path, out: Path, workers: int) -> tuple[float, str]:
     """One fleet run with ``force`` on a new LocalCluster: its wall time and the overheads."""
     t = time.perf_counter()
-    with connect(workers=workers, dashboard_address=":0") as client:
+    with connect(workers=workers, dashboard_address=None) as client:
         started = time.perf_counter() - t
         run = run_fleet(client, fleet, [logs_dir], out_dir=out, force=True)
         assert not run.failures, run.failures
@@ -98,7 +99,8 @@ def main(argv: list[str] | None = None) -> int:
             logs.append(log)
         size = sum(p.stat().st_size for p in logs)
         print(f"{len(logs)} logs of {args.minutes:g} min: {frames} frames, "
-              f"{size / 1e6:.1f} MB")
+              f"{size / 1e6:.1f} MB; {os.cpu_count()} cores, load average "
+              f"{os.getloadavg()[0]:.2f} before")
         config = load_service_config(CONFIG)
         replay(config, logs[:1], out_dir=work / "warm", jobs=1)  # compiled code loaded
         fleet = load_fleet(CONFIG)
@@ -116,6 +118,7 @@ def main(argv: list[str] | None = None) -> int:
                 seconds, note = _fleet(fleet, logs_dir, work / f"fleet-{workers}", workers)
                 if seconds < best.get(name, float("inf")):
                     best[name], notes[name] = seconds, note
+        print(f"load average {os.getloadavg()[0]:.2f} after (other processes share the cores)")
         for name, seconds in best.items():
             _line(name, frames, len(logs), seconds)
             if name in notes:

@@ -81,7 +81,7 @@ def fleet_dir(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def client():
-    with connect(workers=2, dashboard_address=":0") as c:
+    with connect(workers=2, dashboard_address=None) as c:
         yield c
 
 
@@ -189,7 +189,7 @@ def test_fleet_rerun_does_no_work(first_run, fleet_dir, client):
 def test_fleet_command_line(fleet_dir, tmp_path, capsys):
     logs = [fleet_dir / "logs" / "T01_2023-11-14.log", fleet_dir / "logs" / "T07_2023-11-14.log"]
     rc = main(["fleet", str(PAPER), *map(str, logs), "-o", str(tmp_path / "o"), "-w", "1",
-               "--dashboard", ":0"])
+               "--dashboard", ""])
     cap = capsys.readouterr()
     assert rc == 1
     assert "1 logs replayed, 0 skipped (done before), 1 failed" in cap.out

@@ -367,7 +367,7 @@ def _add_fleet(sub: argparse._SubParsersAction) -> None:
                    help="worker processes of the local cluster (default: one per core)")
     p.add_argument("--dashboard", default=":8787", metavar="[HOST]:PORT",
                    help="where the local cluster serves its dashboard (needs bokeh; ':0' for "
-                   "any free port; default: %(default)s)")
+                   "any free port, '' for none; default: %(default)s)")
     p.add_argument("--format", choices=FORMATS, help="log format, instead of detecting it")
     p.add_argument("--strict", action="store_true",
                    help="a malformed line fails its log's task")

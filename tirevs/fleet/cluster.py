@@ -28,7 +28,7 @@ def require_dask() -> None:
 
 @contextlib.contextmanager
 def connect(scheduler: str | None = None, workers: int | None = None,
-            dashboard_address: str = ":8787") -> Iterator[Any]:
+            dashboard_address: str | None = ":8787") -> Iterator[Any]:
     """A ``distributed.Client``, closed (and its local cluster shut down) on exit.
 
     Parameters
@@ -39,9 +39,9 @@ def connect(scheduler: str | None = None, workers: int | None = None,
     workers : int, optional
         Worker processes of the local cluster (default: one per core); with a scheduler,
         an error (the cluster has the workers it has).
-    dashboard_address : str
+    dashboard_address : str, optional
         Where the local cluster serves its dashboard (needs bokeh) and its HTTP endpoints;
-        ``":0"``: any free port.
+        ``":0"``: any free port; None: no dashboard (the endpoints on any free port).
     """
     require_dask()
     import dask
@@ -64,6 +64,8 @@ def connect(scheduler: str | None = None, workers: int | None = None,
         raise TirevsError("--workers must be at least 1")
     # one thread per worker: the replay is CPU-bound Python and numba, one log at a time
     with LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                      dashboard_address=dashboard_address) as cluster, \
+                      dashboard_address=dashboard_address or ":0",
+                      scheduler_kwargs={"dashboard": dashboard_address is not None}) \
+            as cluster, \
             Client(cluster) as client:
         yield client

@@ -65,7 +65,7 @@ def main_fleet(args: argparse.Namespace, *, stdout: TextIO | None = None,
     fleet.match(args.logs)  # bad names and missing configurations before the cluster starts
     out_dir = Path(args.out)
     with connect(args.scheduler, args.workers,
-                 dashboard_address=args.dashboard) as client:
+                 dashboard_address=args.dashboard or None) as client:
         link = getattr(client, "dashboard_link", None)
         print(f"tirevs fleet: Dask scheduler {client.scheduler.address}, "
               f"{len(client.nthreads())} workers"
