@@ -119,6 +119,27 @@ def _drop_key(out_dir: Path, key: str) -> None:
     done_marker(out_dir, key).unlink(missing_ok=True)
 
 
+def _submit(client: Any, logs: list[FleetLog], out: Path, index: dict[str, dict[str, Any]],
+            like: LogTask) -> tuple[list[TaskResult | TaskFailure | None], dict[Any, int]]:
+    """Submit a task per log the index does not know as done (``like`` gives the options);
+    returns the results known so far by position, and the futures' positions."""
+    slots: list[TaskResult | TaskFailure | None] = [None] * len(logs)
+    futures = {}
+    for i, log in enumerate(logs):
+        path = str(log.path.resolve())
+        known = None if like.force else _known(index.get(path), _stat(log.path), log, out)
+        if known is not None:
+            slots[i] = known
+            continue
+        task = dataclasses.replace(like, log_path=log.path.resolve(), truck=log.truck,
+                                   day=log.day, config=log.config,
+                                   config_digest=log.config_digest)
+        fut = client.submit(run_task, task, pure=False,
+                            key=f"replay-{log.path.name}-{uuid.uuid4().hex[:8]}")
+        futures[fut] = i
+    return slots, futures
+
+
 def run_fleet(client: Any, fleet: Fleet, inputs: Sequence[str | os.PathLike], *,
               out_dir: str | os.PathLike, fmt: str | None = None, strict: bool = False,
               force: bool = False,
@@ -157,19 +178,8 @@ def run_fleet(client: Any, fleet: Fleet, inputs: Sequence[str | os.PathLike], *,
     out.mkdir(parents=True, exist_ok=True)
     index = _read_index(out)
     n = len(logs)
-    slots: list[TaskResult | TaskFailure | None] = [None] * n
-    futures = {}
-    for i, log in enumerate(logs):
-        path = str(log.path.resolve())
-        known = None if force else _known(index.get(path), _stat(log.path), log, out)
-        if known is not None:
-            slots[i] = known
-            continue
-        task = LogTask(log.path.resolve(), log.truck, log.day, log.config, log.config_digest,
-                       out, fmt=fmt, strict=strict, force=force)
-        fut = client.submit(run_task, task, pure=False,
-                            key=f"replay-{log.path.name}-{uuid.uuid4().hex[:8]}")
-        futures[fut] = i
+    like = LogTask(Path(), "", "", logs[0].config, "", out, fmt, strict, force)
+    slots, futures = _submit(client, logs, out, index, like)
     counts = {"replayed": 0, "skipped": sum(s is not None for s in slots), "failed": 0}
     frames = 0
 
