@@ -212,6 +212,10 @@ def test_fleet_file_errors(tmp_path):
     (tmp_path / "T1_2023-13-01.log").write_text("")
     with pytest.raises(TirevsError, match="is not a date"):
         fleet.match([tmp_path / "T1_2023-13-01.log"])
-    (tmp_path / "T1_20231101.log").write_text("")
-    [log] = fleet.match([tmp_path / "T1_20231101.log"])
-    assert (log.truck, log.day) == ("T1", "2023-11-01")
+    (tmp_path / "T_1_20231101.log").write_text("")
+    [log] = fleet.match([tmp_path / "T_1_20231101.log"])
+    assert (log.truck, log.day) == ("T_1", "2023-11-01")
+    # a plain configuration: a name without a day names the truck, the day comes later
+    plain = load_fleet(PAPER)
+    [log] = plain.match([tmp_path / "odd-name.log"])
+    assert (log.truck, log.day) == ("odd-name", "")

@@ -14,8 +14,8 @@ A fleet file is YAML with one top-level key ``fleet``::
 
 Paths are relative to the fleet file. A truck's own entry wins over its folder's, which
 wins over ``config``. ``pattern`` is matched against the file name: ``{truck}`` and
-``{day}`` stand for a run of characters without ``/`` (the day as ``YYYY-MM-DD`` or
-``YYYYMMDD``), ``*`` for any characters. Without ``{truck}`` the truck is the log's folder's
+``{day}`` for a run of characters without ``/`` and for a day as ``YYYY-MM-DD`` or
+``YYYYMMDD``, ``*`` for any characters. Without ``{truck}`` the truck is the log's folder's
 name; without ``{day}`` the day is the UTC date of the log's first frame.
 """
 
@@ -73,7 +73,7 @@ def _pattern_regex(pattern: str, where: str) -> re.Pattern[str]:
         if p == "{truck}":
             out.append(r"(?P<truck>[^/]+?)")
         elif p == "{day}":
-            out.append(r"(?P<day>[^/]+?)")
+            out.append(r"(?P<day>\d{4}-?\d{2}-?\d{2})")
         elif p == "*":
             out.append(r".*")
         else:
