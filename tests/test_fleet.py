@@ -132,6 +132,16 @@ def test_fleet_rows_equal_replay_csv(first_run, fleet_dir, tmp_path):
         assert rows == expected, log.path.name
 
 
+def test_fleet_dataset_read_by_pandas_and_dask(first_run):
+    pd = pytest.importorskip("pandas")
+    dd = pytest.importorskip("dask.dataframe")
+    _, out, _ = first_run
+    n = read_table(out, "estimates").num_rows
+    frame = pd.read_parquet(out / "estimates", filters=[("truck", "=", "T05")])
+    assert set(frame["truck"].astype(str)) == {"T05"} and 0 < len(frame) < n
+    assert len(dd.read_parquet(out / "estimates")) == n
+
+
 def test_fleet_configs_per_truck_and_folder(first_run):
     _, out, _ = first_run
     tires = read_table(out, "tires").to_pylist()
@@ -184,6 +194,23 @@ def test_fleet_rerun_does_no_work(first_run, fleet_dir, client):
     [r] = third.results
     assert r.status == "skipped" and r.worker_pid != 0 and not math.isnan(r.task_s)
     assert [p.stat().st_mtime_ns for p in files] == stamps
+
+
+def test_fleet_config_change_replays_and_replaces(fleet_dir, client, tmp_path):
+    logs = [fleet_dir / "logs" / "T01_2023-11-14.log", fleet_dir / "logs" / "T02_2023-11-14.log"]
+    out = tmp_path / "out"
+    first = run_fleet(client, load_fleet(PAPER), logs, out_dir=out)
+    assert len(first.replayed) == 2
+    changed = tmp_path / "fleet.yaml"
+    changed.write_text(f"fleet:\n  config: {PAPER}\n  trucks:\n    T01: {TRACTOR}\n")
+    second = run_fleet(client, load_fleet(changed), logs, out_dir=out)
+    assert [r.truck for r in second.replayed] == ["T01"] and len(second.skipped) == 1
+    # the old replay of T01's log is gone from the dataset, not kept beside the new one
+    summaries = read_table(out, "summaries").to_pylist()
+    assert sorted(s["truck"] for s in summaries) == ["T01", "T02"]
+    tires = read_table(out, "tires").to_pylist()
+    assert {r["tire_location"] for r in tires if r["truck"] == "T01"} == {0x10, 0x13}
+    assert len(list((out / "done").glob("*.json"))) == 3  # two markers and the index
 
 
 def test_fleet_command_line(fleet_dir, tmp_path, capsys):
