@@ -43,12 +43,12 @@ except ImportError:  # not installed: run from the source tree
     sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(HERE))
 
-from bench_replay import CONFIG, make_log  # noqa: E402
+from bench_replay import CONFIG, make_log
 
-from tirevs.config import load_service_config  # noqa: E402
-from tirevs.fleet import load_fleet, run_fleet  # noqa: E402
-from tirevs.fleet.cluster import connect  # noqa: E402
-from tirevs.replay import replay  # noqa: E402
+from tirevs.config import load_service_config
+from tirevs.fleet import load_fleet, run_fleet
+from tirevs.fleet.cluster import connect
+from tirevs.replay import replay
 
 
 def _line(name: str, frames: int, logs: int, seconds: float) -> None:

@@ -17,17 +17,17 @@ pytest.importorskip("distributed", reason="tirevs fleet needs dask[distributed] 
                     "(pip install -e '.[fleet]')")
 pytest.importorskip("pyarrow", reason="tirevs fleet needs pyarrow (pip install -e '.[fleet]')")
 
-import pyarrow.compute as pc  # noqa: E402
+import pyarrow.compute as pc
 
-from tirevs.cli import main  # noqa: E402
-from tirevs.config import load_service_config  # noqa: E402
-from tirevs.errors import ConfigError, TirevsError  # noqa: E402
-from tirevs.fleet import load_fleet, run_fleet  # noqa: E402
-from tirevs.fleet.cluster import connect  # noqa: E402
-from tirevs.fleet.report import fleet_report  # noqa: E402
-from tirevs.fleet.tables import read_table  # noqa: E402
-from tirevs.replay import replay  # noqa: E402
-from tirevs.replay.outputs import CSV_COLUMNS  # noqa: E402
+from tirevs.cli import main
+from tirevs.config import load_service_config
+from tirevs.errors import ConfigError, TirevsError
+from tirevs.fleet import load_fleet, run_fleet
+from tirevs.fleet.cluster import connect
+from tirevs.fleet.report import fleet_report
+from tirevs.fleet.tables import read_table
+from tirevs.replay import replay
+from tirevs.replay.outputs import CSV_COLUMNS
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "configs" / "paper-truck-virtual.yaml"
@@ -57,7 +57,8 @@ def fleet_dir(tmp_path_factory):
     sim_log = root / "sim.log"
     scen = load_scenario(ROOT / "configs" / "scenarios" / "paper.yaml", {"duration_s": 20.0})
     run_simulation(load_service_config(PAPER), scen, log_path=sim_log, seed=3)
-    bases = [gzip.open(STEADY, "rt").read().splitlines(), sim_log.read_text().splitlines()]
+    bases = [gzip.decompress(STEADY.read_bytes()).decode().splitlines(),
+             sim_log.read_text().splitlines()]
     sim_log.unlink()
     logs = root / "logs"
     (logs / "depot-b").mkdir(parents=True)
@@ -177,7 +178,7 @@ def test_fleet_failures_isolated_and_reported(first_run):
 
 
 def test_fleet_rerun_does_no_work(first_run, fleet_dir, client):
-    fleet, out, run = first_run
+    fleet, out, _ = first_run
     files = sorted(p for p in out.rglob("*.parquet"))
     stamps = [p.stat().st_mtime_ns for p in files]
     again = run_fleet(client, fleet, [fleet_dir / "logs"], out_dir=out)
@@ -219,10 +220,10 @@ def test_fleet_command_line(fleet_dir, tmp_path, capsys):
                "--dashboard", ""])
     cap = capsys.readouterr()
     assert rc == 1
-    assert "1 logs replayed, 0 skipped (done before), 1 failed" in cap.out
+    assert "logs: 1 replayed, 0 skipped (done before), 1 failed" in cap.out
     assert "T07_2023-11-14.log: failed: LogFormatError" in cap.err
     report = (tmp_path / "o" / "fleet-report.txt").read_text()
-    assert "truck T01: 1 logs" in report and "failed: 1 logs" in report
+    assert "truck T01: 1 log\n" in report and "failed: 1 log\n" in report
 
 
 def test_fleet_file_errors(tmp_path):

@@ -69,14 +69,15 @@ def main_fleet(args: argparse.Namespace, *, stdout: TextIO | None = None,
         link = getattr(client, "dashboard_link", None)
         print(f"tirevs fleet: Dask scheduler {client.scheduler.address}, "
               f"{len(client.nthreads())} workers"
-              + (f"; dashboard {link}" if link and _has_dashboard() else ""), file=err)
+              + (f"; dashboard {link}" if link and (client.cluster is None or _has_dashboard())
+                 else ""), file=err)
         run = run_fleet(client, fleet, args.logs, out_dir=out_dir, fmt=args.format,
                         strict=args.strict, force=args.force,
                         progress=terminal_fleet_progress(err))
     report = fleet_report(out_dir, run)
     (out_dir / REPORT_NAME).write_text(report, encoding="utf-8")
     rate = run.frames / run.elapsed_s if run.elapsed_s > 0 else 0.0
-    print(f"{len(run.replayed)} logs replayed, {len(run.skipped)} skipped (done before), "
+    print(f"logs: {len(run.replayed)} replayed, {len(run.skipped)} skipped (done before), "
           f"{len(run.failures)} failed in {run.elapsed_s:.1f} s ({run.frames:,} frames, "
           f"{rate:,.0f} frames/s); dataset {out_dir}/{{estimates,warnings,inputs,tires,"
           f"summaries}}, report {out_dir / REPORT_NAME}", file=out)

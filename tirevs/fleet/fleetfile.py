@@ -171,9 +171,7 @@ class Fleet:
 
 
 def _looks_like_log(path: Path) -> bool:
-    name = path.name.lower()
-    if name.endswith(".gz"):
-        name = name[:-3]
+    name = path.name.lower().removesuffix(".gz")
     return name.endswith(_LOG_SUFFIXES)
 
 
@@ -212,7 +210,7 @@ def load_fleet(path: str | os.PathLike) -> Fleet:
         raise ConfigError(f"{path}: fleet: expected a mapping")
     unknown = set(spec) - _KEYS
     if unknown:
-        raise ConfigError(f"{path}: fleet.{sorted(unknown)[0]}: unknown key (known: "
+        raise ConfigError(f"{path}: fleet.{min(unknown)}: unknown key (known: "
                           f"{', '.join(sorted(_KEYS))})")
     base = path.parent
     cache: dict[Path, ServiceConfig] = {}

@@ -35,6 +35,10 @@ def _rows(table: object) -> list[dict]:
     return table.to_pylist()  # type: ignore[attr-defined]
 
 
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
 def _trend(logs: list[dict]) -> str:
     """The pressure trend of one tire over its logs: least squares of the logs' mean
     pressures against their mean times (kPa/day) when they span more than a day, else the
@@ -68,7 +72,8 @@ def fleet_report(out_dir: str | os.PathLike, run: FleetRun | None = None,
     failures = list(run.failures if run is not None else failures)
     lines = []
     days = sorted({s["day"] for s in summaries})
-    lines.append(f"fleet: {len({s['truck'] for s in summaries})} trucks, {len(summaries)} logs"
+    lines.append(f"fleet: {_count(len({s['truck'] for s in summaries}), 'truck')}, "
+                 f"{_count(len(summaries), 'log')}"
                  + (f" from {days[0]} to {days[-1]}" if days else "")
                  + f", {sum(s['frames'] for s in summaries):,} frames, "
                  f"{sum(s['last_s'] - s['first_s'] for s in summaries) / 3600.0:.2f} h of "
@@ -90,7 +95,7 @@ def fleet_report(out_dir: str | os.PathLike, run: FleetRun | None = None,
     for truck in sorted(set(by_truck) | set(inputs_by)):
         rows = by_truck[truck]
         n_logs = len({r["log_key"] for r in rows})
-        lines.append(f"truck {truck}: {n_logs} logs")
+        lines.append(f"truck {truck}: {_count(n_logs, 'log')}")
         wheels: dict[tuple[str, int], list[dict]] = defaultdict(list)
         for r in rows:
             wheels[(r["wheel"], r["tire_location"])].append(r)
@@ -114,7 +119,7 @@ def fleet_report(out_dir: str | os.PathLike, run: FleetRun | None = None,
                          f"{gap['longest_gap_s']:.3f} s at {when(at)} "
                          f"({os.path.basename(gap['log'])})")
     if failures:
-        lines.append(f"failed: {len(failures)} logs")
+        lines.append(f"failed: {_count(len(failures), 'log')}")
         for f in failures:
             lines.append(f"  {f.log} (truck {f.truck}): {f.error}")
     return "\n".join(lines) + "\n"

@@ -21,7 +21,7 @@ import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
-from tirevs.engine.warning import level_name
+from tirevs.engine.warning import NO_WARNING, NOT_AVAILABLE, level_name
 from tirevs.replay.outputs import CSV_COLUMNS
 from tirevs.replay.summary import ReplaySummary
 
@@ -89,7 +89,7 @@ def _tires(est: pa.Table, key: str, log: str, s: ReplaySummary) -> pa.Table:
     """Per tire of one log: counts and pressure statistics of its valid rows."""
     raised: dict[str, int] = {}
     for _t, wheel, level in s.warning_events:
-        if level not in (2, 7):  # no warning, not available
+        if level not in (NO_WARNING, NOT_AVAILABLE):
             raised[wheel] = raised.get(wheel, 0) + 1
     rows: dict[str, list[Any]] = {f.name: [] for f in TIRES}
     wheels = est["wheel"].to_numpy(zero_copy_only=False)
