@@ -34,6 +34,12 @@ PAPER = ROOT / "configs" / "paper-truck-virtual.yaml"
 TRACTOR = ROOT / "configs" / "tractor-4x2-socketcan.yaml"
 STEADY = ROOT / "tests" / "fixtures" / "steady.log.gz"
 DAYS = ("2023-11-14", "2023-11-15", "2023-11-16")
+TRUCKS = ("T01", "T02", "T03", "T04", "T05", "T06")
+
+
+def _drop_log(truck: str, day: str) -> bool:
+    """Whether the fixture made this log from the simulated drive with the pressure drop."""
+    return (TRUCKS.index(truck) * len(DAYS) + DAYS.index(day)) % 2 == 1
 pytestmark = pytest.mark.timeout(180)
 
 
@@ -55,7 +61,10 @@ def fleet_dir(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("fleet")
     sim_log = root / "sim.log"
-    scen = load_scenario(ROOT / "configs" / "scenarios" / "paper.yaml", {"duration_s": 20.0})
+    # the paper's drive with its 20 % drop made 30 % and early: warnings raised and cleared
+    scen = load_scenario(ROOT / "configs" / "scenarios" / "paper.yaml", {
+        "duration_s": 20.0,
+        "pressure_events": [{"kind": "drop", "start_s": 2.0, "end_s": 4.0, "fraction": 0.3}]})
     run_simulation(load_service_config(PAPER), scen, log_path=sim_log, seed=3)
     bases = [gzip.decompress(STEADY.read_bytes()).decode().splitlines(),
              sim_log.read_text().splitlines()]
@@ -63,7 +72,7 @@ def fleet_dir(tmp_path_factory):
     logs = root / "logs"
     (logs / "depot-b").mkdir(parents=True)
     k = 0
-    for truck in ("T01", "T02", "T03", "T04", "T05", "T06"):
+    for truck in TRUCKS:
         folder = logs / "depot-b" if truck == "T04" else logs
         for d, day in enumerate(DAYS):
             base = bases[k % 2]
@@ -154,10 +163,31 @@ def test_fleet_configs_per_truck_and_folder(first_run):
                          "T04": {0x10, 0x13}, "T05": {0x10, 0x13}, "T06": {0x10, 0x11}}
     for r in tires:
         assert r["valid_rows"] > 0
-        if r["truck"] not in ("T04", "T05"):
-            # the paper's 8.2 bar tire (the logs' plant), estimated with its own truck
-            assert r["valid_rows"] == r["rows"]
-            assert 800.0 < r["pressure_mean_kpa"] < 850.0
+        if r["truck"] in ("T04", "T05"):
+            continue
+        # the paper's 8.2 bar tire (the logs' plant), estimated with its own truck
+        assert r["valid_rows"] == r["rows"]
+        assert 800.0 < r["pressure_max_kpa"] < 850.0
+        if _drop_log(r["truck"], r["day"]):
+            # 30 % down for 2 s: the estimate follows, the warning is raised and cleared
+            assert r["pressure_min_kpa"] < 0.8 * 820.0 and r["warnings_raised"] == 1
+        else:
+            assert 800.0 < r["pressure_min_kpa"] and r["warnings_raised"] == 0
+
+
+def test_fleet_report_lists_warnings_with_times(first_run):
+    _, out, run = first_run
+    warnings = read_table(out, "warnings").to_pylist()
+    summaries = read_table(out, "summaries").to_pylist()
+    assert len(warnings) == sum(s["warnings_raised"] + s["warnings_cleared"] for s in summaries)
+    report = fleet_report(out, run).splitlines()
+    start = report.index("truck T01: 3 logs")
+    # T01's log of 2023-11-15 (k = 1) is the drop drive (warning at +3.06 s, cleared at
+    # +5.06 s) moved by a day and an hour from 2023-11-14 22:13:20 UTC
+    tire = next(i for i in range(start, len(report))
+                if report[i].startswith("  tire rear-left"))
+    assert report[tire + 1] == "    2023-11-15 23:13:23 under pressure"
+    assert report[tire + 2] == "    2023-11-15 23:13:25 no warning"
 
 
 def test_fleet_failures_isolated_and_reported(first_run):
