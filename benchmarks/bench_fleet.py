@@ -43,6 +43,13 @@ except ImportError:  # not installed: run from the source tree
     sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(HERE))
 
+try:
+    import distributed  # noqa: F401
+    import pyarrow  # noqa: F401
+except ImportError:
+    print("bench_fleet.py: skipped, it needs the fleet extra: pip install -e '.[fleet]'")
+    sys.exit(0)
+
 from bench_replay import CONFIG, make_log
 
 from tirevs.config import load_service_config
