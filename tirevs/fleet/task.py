@@ -127,7 +127,7 @@ def run_task(task: LogTask) -> TaskResult:
         s = replay_log(task.config, ReplayJob(task.log_path, csv_path, out_log),
                        ReplayOptions(fmt=task.fmt, strict=task.strict))
         replay_s = time.perf_counter() - t0
-        if any(w.endswith("reading stopped before the end of the file") for w in s.warnings):
+        if not s.read_to_end:
             raise LogTruncatedError(f"{task.log_path}: reading stopped before the end of the "
                                     f"file after {s.frames} frames (truncated or corrupt)")
         day = task.day or _day_of(s.first_s)

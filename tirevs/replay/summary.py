@@ -68,6 +68,8 @@ class ReplaySummary:
     has_inputs: bool
     warnings: tuple[str, ...]
     elapsed_s: float
+    #: False if reading stopped before the end of the file (a cut or corrupt compression)
+    read_to_end: bool = True
 
     @property
     def span_s(self) -> float:
