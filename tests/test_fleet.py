@@ -22,7 +22,7 @@ import pyarrow.compute as pc
 from tirevs.cli import main
 from tirevs.config import load_service_config
 from tirevs.errors import ConfigError, TirevsError
-from tirevs.fleet import load_fleet, run_fleet
+from tirevs.fleet import LogTask, load_fleet, run_fleet, run_task
 from tirevs.fleet.cluster import connect
 from tirevs.fleet.report import fleet_report
 from tirevs.fleet.tables import read_table
@@ -277,3 +277,19 @@ def test_fleet_file_errors(tmp_path):
     plain = load_fleet(PAPER)
     [log] = plain.match([tmp_path / "odd-name.log"])
     assert (log.truck, log.day) == ("odd-name", "")
+
+
+def test_run_task_in_process_day_from_first_frame(tmp_path):
+    """A task is a plain function: without a day in the name, the UTC date of the first
+    frame (1700000000 s is 2023-11-14 22:13:20 UTC); a second call finds it done."""
+    log = tmp_path / "drive.log.gz"
+    log.write_bytes(STEADY.read_bytes())
+    [fl] = load_fleet(PAPER).match([log])
+    assert (fl.truck, fl.day) == ("drive", "")
+    task = LogTask(log, fl.truck, fl.day, fl.config, fl.config_digest, tmp_path / "out")
+    first = run_task(task)
+    assert (first.status, first.day) == ("replayed", "2023-11-14")
+    assert (tmp_path / "out" / "estimates" / "truck=drive" / "day=2023-11-14"
+            / f"{first.key}.parquet").is_file()
+    again = run_task(task)
+    assert again.status == "skipped" and again.key == first.key and again.replay_s == 0.0
