@@ -14,10 +14,12 @@ end unless ``--keep``). Then, one after the other:
   beforehand);
 * ``replay -j 2``: the same with its process pool of 2 (started inside the timing, as the
   command line does);
-* ``fleet, 1 worker`` and ``fleet, 2 workers``: :func:`tirevs.fleet.run_fleet` with
-  ``force`` (every log replayed) on a LocalCluster started beforehand (its start-up is
-  printed apart); the workers' first tasks load the compiled code inside the timing, as the
-  pool's do. The fleet also writes the Parquet dataset, which replay does not.
+* ``fleet, 1`` and ``fleet, 2``: :func:`tirevs.fleet.run_fleet` with ``force`` (every log
+  replayed) on a LocalCluster of 1 and 2 workers started beforehand (its start-up is
+  printed apart), twice: on fresh workers, whose first tasks load the compiled code from
+  numba's cache (the replay pool's workers are forked from this process and inherit it),
+  then on the same workers warm, as they are for all but their first log in a long run. The
+  fleet also writes the Parquet dataset, which replay does not.
 
 The measurements take turns for ``--repeat`` rounds (default 2) and the best of each counts.
 Each prints frames/s and logs/min. The overhead per log is the time a worker slot was not
@@ -59,31 +61,39 @@ from tirevs.replay import replay
 
 
 def _line(name: str, frames: int, logs: int, seconds: float) -> None:
-    print(f"{name:22s} {frames / seconds / 1e3:8.1f} k frames/s {logs / seconds * 60:7.1f} "
+    print(f"{name:26s} {frames / seconds / 1e3:8.1f} k frames/s {logs / seconds * 60:7.1f} "
           f"logs/min ({seconds:6.2f} s)")
 
 
-def _fleet(fleet, logs_dir: Path, out: Path, workers: int) -> tuple[float, str]:
-    """One fleet run with ``force`` on a new LocalCluster: its wall time and the overheads."""
+def _fleet(fleet, logs_dir: Path, out: Path, workers: int) -> dict[str, tuple[float, str]]:
+    """Two fleet runs with ``force`` on a new LocalCluster: the first on fresh workers (each
+    loads the compiled code from numba's cache with its first task), the second on the same
+    workers, warm; their wall times and overheads."""
     t = time.perf_counter()
+    result = {}
     with connect(workers=workers, dashboard_address=None) as client:
         started = time.perf_counter() - t
-        run = run_fleet(client, fleet, [logs_dir], out_dir=out, force=True)
-        assert not run.failures, run.failures
-        n = len(run.results)
-        busy = sum(r.task_s for r in run.results)
-        replay_s = sum(r.replay_s for r in run.results)
-        idle = (run.elapsed_s * workers - busy) / n
+        for state in ("fresh workers", "warm workers"):
+            run = run_fleet(client, fleet, [logs_dir], out_dir=out, force=True)
+            assert not run.failures, run.failures
+            n = len(run.results)
+            busy = sum(r.task_s for r in run.results)
+            replay_s = sum(r.replay_s for r in run.results)
+            idle = (run.elapsed_s * workers - busy) / n
+            result[state] = (run.elapsed_s, (
+                f"    per log: task {busy / n:.3f} s, of which replay {replay_s / n:.3f} s and "
+                f"hash + Parquet {(busy - replay_s) / n:.3f} s; worker slot idle "
+                f"{idle * 1e3:.0f} ms"))
         rerun = run_fleet(client, fleet, [logs_dir], out_dir=out)
         t = time.perf_counter()
         n_noop = 50
         client.gather([client.submit(len, [k], pure=False) for k in range(n_noop)])
         noop = (time.perf_counter() - t) / n_noop
-    return run.elapsed_s, (
-        f"    cluster start {started:.2f} s; per log: task {busy / n:.3f} s, of which replay "
-        f"{replay_s / n:.3f} s and hash + Parquet {(busy - replay_s) / n:.3f} s; worker slot "
-        f"idle {idle * 1e3:.0f} ms; rerun {rerun.elapsed_s / n * 1e3:.1f} ms "
-        f"({len(rerun.skipped)} skipped); a no-op task's round trip {noop * 1e3:.1f} ms")
+    seconds, note = result["warm workers"]
+    result["warm workers"] = (seconds, note + (
+        f"\n    cluster start {started:.2f} s; rerun {rerun.elapsed_s / n * 1e3:.1f} ms per log "
+        f"({len(rerun.skipped)} skipped); a no-op task's round trip {noop * 1e3:.1f} ms"))
+    return result
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -121,10 +131,11 @@ def main(argv: list[str] | None = None) -> int:
                 name = f"replay -j {jobs}"
                 best[name] = min(best.get(name, float("inf")), time.perf_counter() - t)
             for workers in (1, 2):
-                name = f"fleet, {workers} worker{'s' if workers > 1 else ''}"
-                seconds, note = _fleet(fleet, logs_dir, work / f"fleet-{workers}", workers)
-                if seconds < best.get(name, float("inf")):
-                    best[name], notes[name] = seconds, note
+                runs = _fleet(fleet, logs_dir, work / f"fleet-{workers}", workers)
+                for state, (seconds, note) in runs.items():
+                    name = f"fleet, {workers} {state}"
+                    if seconds < best.get(name, float("inf")):
+                        best[name], notes[name] = seconds, note
         print(f"load average {os.getloadavg()[0]:.2f} after (other processes share the cores)")
         for name, seconds in best.items():
             _line(name, frames, len(logs), seconds)
