@@ -32,6 +32,7 @@ LAYERS = (
     {"engine"},
     {"sim", "daemon"},
     {"replay", "paper", "sim.demo"},
+    {"fleet"},
     {"cli", "__main__"},
 )
 
