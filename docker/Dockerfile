@@ -17,6 +17,9 @@ ENV PIP_NO_CACHE_DIR=1 \
 WORKDIR /src
 COPY pyproject.toml README.md ./
 COPY tirevs ./tirevs
+# the wheel's package data: tirevs/share/{configs,dbc} link to these (tirevs.resources)
+COPY configs ./configs
+COPY dbc ./dbc
 RUN python -m pip wheel --no-deps --wheel-dir /wheels . \
  && python -m venv /opt/tirevs \
  && /opt/tirevs/bin/pip install --only-binary=:all: /wheels/tirevs-*.whl

@@ -42,7 +42,7 @@ UNIT = ROOT / "docker" / "tirevs.service"
 GATEWAY_CONFIG = ROOT / "docker" / "tirevs.yaml"
 
 #: what the build stage copies, and so all the wheel is built from
-BUILD_FILES = ("pyproject.toml", "README.md", "tirevs")
+BUILD_FILES = ("pyproject.toml", "README.md", "tirevs", "configs", "dbc")
 #: the build stage's commands, run here the same way
 WHEEL_CMD = "python -m pip wheel --no-deps --wheel-dir /wheels ."
 INSTALL_CMD = "/opt/tirevs/bin/pip install --only-binary=:all: /wheels/tirevs-*.whl"
@@ -226,7 +226,8 @@ class CleanInstall:
         for name in BUILD_FILES:
             src = ROOT / name
             if src.is_dir():
-                shutil.copytree(src, context / name,
+                # the links tirevs/share/{configs,dbc} kept as links, as Docker's COPY does
+                shutil.copytree(src, context / name, symlinks=True,
                                 ignore=shutil.ignore_patterns("__pycache__", "*.py[cod]",
                                                               "*.nb[ic]"))
             else:
@@ -305,6 +306,32 @@ def test_the_wheel_holds_the_package_and_installs_cleanly(clean_install):
     out = clean_install.run("tirevs", "--help")
     assert out.returncode == 0, out.stderr
     assert " run " in out.stdout and " health " in out.stdout
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_the_wheel_ships_configs_and_dbc_and_the_demo_runs_from_an_empty_folder(clean_install):
+    """``pip install tirevs && tirevs demo`` with no source tree: the wheel carries every file
+    of the repository's configs/ and dbc/, found from the installed package."""
+    inst = clean_install
+    names = set(zipfile.ZipFile(inst.wheel).namelist())
+    shipped = [f.relative_to(ROOT).as_posix() for folder in ("configs", "dbc")
+               for f in sorted((ROOT / folder).rglob("*")) if f.is_file()]
+    assert len(shipped) >= 9
+    assert [f for f in shipped if f"tirevs/share/{f}" not in names] == []
+    where = inst.run("python", "-c", "from tirevs.resources import CONFIG_DIR, DBC_DIR; "
+                     "print(CONFIG_DIR.resolve(), DBC_DIR.resolve())")
+    assert where.returncode == 0, where.stderr
+    assert all(p.startswith(str(inst.venv)) for p in where.stdout.split()), where.stdout
+    empty = inst.root / "empty"
+    empty.mkdir()
+    if inst.prefix:
+        os.chown(empty, UNPRIVILEGED, UNPRIVILEGED)
+    out = subprocess.run(inst.cmd("tirevs", "demo", "--speed", "50", "--duration", "20"),
+                         capture_output=True, text=True, env=inst.env, cwd=empty, timeout=240)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "paper-bus" in out.stdout and "final error pressure" in out.stdout, out.stdout
+    assert list(empty.iterdir()) == []
 
 
 @pytest.mark.slow

@@ -14,6 +14,7 @@ from typing import Sequence
 
 from tirevs import __version__
 from tirevs.errors import TirevsError
+from tirevs.resources import CONFIG_DIR
 
 log = logging.getLogger("tirevs")
 
@@ -213,10 +214,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return run_service(cfg, duration_s=args.duration)
 
 
-#: the package's own configs (a source checkout; a wheel ships none: pass --config)
-_CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
-DEFAULT_CONFIG = _CONFIG_DIR / "paper-truck-virtual.yaml"
-DEFAULT_SCENARIO = _CONFIG_DIR / "scenarios" / "paper-bus.yaml"
+#: the package's own configs (shipped in the wheel: tirevs.resources)
+DEFAULT_CONFIG = CONFIG_DIR / "paper-truck-virtual.yaml"
+DEFAULT_SCENARIO = CONFIG_DIR / "scenarios" / "paper-bus.yaml"
 
 
 def _add_demo(sub: argparse._SubParsersAction) -> None:

@@ -18,10 +18,10 @@ import yaml
 from tirevs.errors import ConfigError
 from tirevs.j1939.address import J1939Name
 from tirevs.model import ModelParams
+from tirevs.resources import CONFIG_DIR
 
 T = TypeVar("T")
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 
 
 def read_yaml(path: str | Path) -> Any:
