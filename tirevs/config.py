@@ -7,6 +7,7 @@ user sees one line such as ``configs/x.yaml: plant.quarter_car_mass_kg: must be 
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 import types
 import typing
@@ -52,65 +53,140 @@ def read_yaml_mapping(path: str | Path, overrides: Mapping[str, Any] | None = No
     return {**data, **(overrides or {})}
 
 
-def _fail(source: str, key: str, message: str) -> ConfigError:
-    return ConfigError(f"{source}: {key}: {message}" if key else f"{source}: {message}")
+class _Errors:
+    """The errors found in one file, each under its dotted key, raised together as one
+    :class:`ConfigError` by :meth:`raise_if_any` (so a user fixes a file in one go)."""
+
+    def __init__(self, source: str) -> None:
+        self.source = source
+        self.items: list[str] = []
+
+    def add(self, key: str, message: str) -> None:
+        self.items.append(f"{key}: {message}" if key else message)
+
+    def raise_if_any(self) -> None:
+        if self.items:
+            raise ConfigError(f"{self.source}: " + "; ".join(self.items))
 
 
-def _coerce(value: Any, annotation: Any, source: str, key: str) -> Any:
+class _Bad:
+    """What a value that failed its check becomes (its error is in :class:`_Errors`)."""
+
+
+_BAD: Any = _Bad()
+
+
+def _coerce(value: Any, annotation: Any, errors: _Errors, key: str) -> Any:
+    """``value`` checked against ``annotation``; :data:`_BAD`, with the error added to
+    ``errors``, if it does not fit."""
     origin = typing.get_origin(annotation)
     args = typing.get_args(annotation)
     if origin in (typing.Union, types.UnionType):
         if value is None and type(None) in args:
             return None
         inner = [a for a in args if a is not type(None)]
-        return _coerce(value, inner[0], source, key)
-    if annotation is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise _fail(source, key, f"expected a number, got {value!r}")
-        value = float(value)
-        if not math.isfinite(value):
-            raise _fail(source, key, "must be finite")
-        return value
-    if annotation is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise _fail(source, key, f"expected an integer, got {value!r}")
-        return value
-    if annotation is bool:
-        if not isinstance(value, bool):
-            raise _fail(source, key, f"expected true or false, got {value!r}")
-        return value
-    if annotation is str:
-        if not isinstance(value, str):
-            raise _fail(source, key, f"expected a string, got {value!r}")
+        return _coerce(value, inner[0], errors, key)
+    expected = {float: "a number", int: "an integer", bool: "true or false", str: "a string"}
+    if annotation in expected:
+        if annotation is bool or annotation is str:
+            ok = isinstance(value, annotation)
+        else:  # a YAML true is no number
+            ok = isinstance(value, (int, float) if annotation is float else int) \
+                and not isinstance(value, bool)
+        if not ok:
+            errors.add(key, f"expected {expected[annotation]}, got {value!r}")
+            return _BAD
+        if annotation is float:
+            value = float(value)
+            if not math.isfinite(value):
+                errors.add(key, "must be finite")
+                return _BAD
         return value
     if dataclasses.is_dataclass(annotation):
-        return load_dataclass(annotation, value, source, key)
+        return _load(annotation, value, errors, key)
     if origin is tuple:
         if not isinstance(value, (list, tuple)):
-            raise _fail(source, key, f"expected a list, got {value!r}")
+            errors.add(key, f"expected a list, got {value!r}")
+            return _BAD
         if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_coerce(v, args[0], source, f"{key}[{i}]") for i, v in enumerate(value))
-        if len(value) != len(args):
-            raise _fail(source, key, f"expected {len(args)} items, got {len(value)}")
-        return tuple(_coerce(v, a, source, f"{key}[{i}]") for i, (v, a) in
-                     enumerate(zip(value, args)))
+            items = tuple(_coerce(v, args[0], errors, f"{key}[{i}]")
+                          for i, v in enumerate(value))
+        elif len(value) != len(args):
+            errors.add(key, f"expected {len(args)} items, got {len(value)}")
+            return _BAD
+        else:
+            items = tuple(_coerce(v, a, errors, f"{key}[{i}]")
+                          for i, (v, a) in enumerate(zip(value, args)))
+        return _BAD if any(v is _BAD for v in items) else items
     if annotation is Any:
         return value
     if annotation is dict or origin is dict:
         if not isinstance(value, Mapping):
-            raise _fail(source, key, f"expected a mapping, got {value!r}")
+            errors.add(key, f"expected a mapping, got {value!r}")
+            return _BAD
         return dict(value)
     raise TypeError(f"unsupported annotation {annotation!r} for {key}")
+
+
+def _settable(cls: type) -> list[str]:
+    """The fields of ``cls`` a file may set (not those marked ``metadata={"file": False}``)."""
+    return [f.name for f in dataclasses.fields(cls)  # type: ignore[arg-type]
+            if f.metadata.get("file", True)]
+
+
+def _unknown_key(name: str, known: list[str]) -> str:
+    close = difflib.get_close_matches(name, known, n=1, cutoff=0.6)
+    hint = f"did you mean {close[0]}? " if close else ""
+    return f"unknown key ({hint}known: {', '.join(sorted(known))})"
+
+
+def _load(cls: type[T], data: Any, errors: _Errors, prefix: str) -> T:
+    if data is None:
+        data = {}
+    if not isinstance(data, Mapping):
+        errors.add(prefix, f"expected a mapping, got {type(data).__name__}")
+        return _BAD
+    hints = typing.get_type_hints(cls)
+    known = _settable(cls)
+    kwargs = {}
+    ok = True
+    for name, value in data.items():
+        key = f"{prefix}.{name}" if prefix else str(name)
+        if name not in known:
+            errors.add(key, _unknown_key(str(name), known))
+            ok = False
+            continue
+        kwargs[name] = _coerce(value, hints[name], errors, key)
+        ok = ok and kwargs[name] is not _BAD
+    if not ok:
+        return _BAD
+    try:
+        return cls(**kwargs)
+    except ValueError as exc:
+        # The dataclasses' own checks say "<field> must ..."; prefix the dotted path.
+        first, _, rest = str(exc).partition(" ")
+        if first in known and rest:
+            errors.add(f"{prefix}.{first}" if prefix else first, rest)
+        else:
+            errors.add(prefix, str(exc))
+    except TypeError as exc:
+        errors.add(prefix, str(exc))
+    return _BAD
 
 
 def load_dataclass(cls: type[T], data: Any, source: str, prefix: str = "") -> T:
     """Build dataclass ``cls`` from a mapping, checking keys and types.
 
+    Every error found is reported, in one :class:`ConfigError` naming ``source`` and each
+    dotted key (``x.yaml: a.b: must be > 0; a.c: unknown key (did you mean c2? ...)``); an
+    unknown key comes with the closest known one.
+
     Parameters
     ----------
     cls : type
         A dataclass whose fields have simple annotations (float, int, str, bool, nested
-        dataclasses, tuples, optionals).
+        dataclasses, tuples, optionals). Fields with ``metadata={"file": False}`` are set
+        by the program, not by a file.
     data : mapping
         The parsed YAML mapping (None means all defaults).
     source : str
@@ -118,31 +194,10 @@ def load_dataclass(cls: type[T], data: Any, source: str, prefix: str = "") -> T:
     prefix : str
         Dotted key of ``data`` inside the file.
     """
-    if data is None:
-        data = {}
-    if not isinstance(data, Mapping):
-        raise _fail(source, prefix, f"expected a mapping, got {type(data).__name__}")
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-    unknown = sorted(set(map(str, data)) - names)
-    if unknown:
-        key = f"{prefix}.{unknown[0]}" if prefix else unknown[0]
-        raise _fail(source, key, f"unknown key (known: {', '.join(sorted(names))})")
-    kwargs = {}
-    for name, value in data.items():
-        key = f"{prefix}.{name}" if prefix else str(name)
-        kwargs[name] = _coerce(value, hints[name], source, key)
-    try:
-        return cls(**kwargs)
-    except ValueError as exc:
-        # The dataclasses' own checks say "<field> must ..."; prefix the dotted path.
-        text = str(exc)
-        first = text.split(" ", 1)[0]
-        key = f"{prefix}.{first}" if prefix and first in names else (first if first in names else prefix)
-        rest = text.split(" ", 1)[1] if first in names and " " in text else text
-        raise _fail(source, key, rest) from None
-    except TypeError as exc:
-        raise _fail(source, prefix, str(exc)) from None
+    errors = _Errors(source)
+    out = _load(cls, data, errors, prefix)
+    errors.raise_if_any()
+    return out
 
 
 def load_model_params(path: str | Path | None = None, overrides: Mapping[str, Any] | None = None,
@@ -331,8 +386,10 @@ class WarningConfig:
             raise ValueError("extreme_fraction must be in (under_fraction, 1)")
         if not 0 <= self.hysteresis_fraction < self.under_fraction:
             raise ValueError("hysteresis_fraction must be in [0, under_fraction)")
-        if self.min_duration_s < 0 or self.under_absolute_kpa < 0:
+        if self.min_duration_s < 0:
             raise ValueError("min_duration_s must be >= 0")
+        if self.under_absolute_kpa < 0:
+            raise ValueError("under_absolute_kpa must be >= 0")
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -406,7 +463,8 @@ class ServiceConfig:
     warning: WarningConfig = WarningConfig()
     service: ServiceSettings = ServiceSettings()
     input_sources: dict = dataclasses.field(default_factory=dict)
-    source: str = ""
+    #: the file it was read from (set by :func:`load_service_config`, not in the file)
+    source: str = dataclasses.field(default="", metadata={"file": False})
 
     def __post_init__(self) -> None:
         for name, sa in self.input_sources.items():
@@ -450,29 +508,31 @@ class ServiceConfig:
 
 
 def load_service_config(path: str | Path) -> ServiceConfig:
-    """Read and validate a service configuration; errors name the file and dotted key."""
+    """Read and validate a service configuration; errors name the file and dotted key,
+    all of them in one :class:`ConfigError`."""
+    from tirevs.estimators import ESTIMATORS, make_estimator
+
     path = Path(path)
     data = read_yaml_mapping(path)
-    if "source" in data:
-        raise ConfigError(f"{path}: source: unknown key")
-    cfg = load_dataclass(ServiceConfig, {**data, "source": str(path)}, str(path))
-    for key, value in (("estimator.name", cfg.estimator.name),):
-        from tirevs.estimators import ESTIMATORS
-        if value not in ESTIMATORS:
-            raise ConfigError(f"{path}: {key}: unknown estimator {value!r} "
-                              f"(known: {', '.join(ESTIMATORS)})")
-    from tirevs.estimators import make_estimator
-    try:
-        make_estimator(cfg.estimator.name, gains=cfg.estimator.gains)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"{path}: estimator.gains: {exc}") from None
-    for i, name in enumerate(cfg.dbc.inputs + cfg.dbc.outputs):
-        if not cfg.resolve(name).is_file():
-            key = f"dbc.inputs[{i}]" if i < len(cfg.dbc.inputs) else \
-                f"dbc.outputs[{i - len(cfg.dbc.inputs)}]"
-            raise ConfigError(f"{path}: {key}: no such file {cfg.resolve(name)}")
+    errors = _Errors(str(path))
+    cfg = _load(ServiceConfig, data, errors, "")
+    errors.raise_if_any()
+    cfg = dataclasses.replace(cfg, source=str(path))
+    if cfg.estimator.name not in ESTIMATORS:
+        errors.add("estimator.name", f"unknown estimator {cfg.estimator.name!r} "
+                   f"(known: {', '.join(ESTIMATORS)})")
+    else:
+        try:
+            make_estimator(cfg.estimator.name, gains=cfg.estimator.gains)
+        except (TypeError, ValueError) as exc:
+            errors.add("estimator.gains", str(exc))
+    for group, names in (("inputs", cfg.dbc.inputs), ("outputs", cfg.dbc.outputs)):
+        for i, name in enumerate(names):
+            if not cfg.resolve(name).is_file():
+                errors.add(f"dbc.{group}[{i}]", f"no such file {cfg.resolve(name)}")
     truck = cfg.resolve(cfg.truck)
     if not truck.is_file():
-        raise ConfigError(f"{path}: truck: no such file {truck}")
+        errors.add("truck", f"no such file {truck}")
+    errors.raise_if_any()
     cfg.truck_params()
     return cfg
