@@ -234,8 +234,37 @@ def test_log_without_inputs_says_so(config, tmp_path):
     out, err = io.StringIO(), io.StringIO()
     args = _args(logs=[str(FIX / "noinputs.log")], out=str(tmp_path / "cli"))
     assert main_replay(args, stdout=out, stderr=err) == 1
-    assert "none of the configured inputs" in err.getvalue()
-    assert "noinputs.log" in out.getvalue()
+    # the warning once, on stderr; the summary (stdout) says what was written: no estimate
+    assert err.getvalue().count("none of the configured inputs") == 1
+    assert "none of the configured inputs" not in out.getvalue()
+    assert "noinputs.log" in out.getvalue() and "0 estimate rows" in out.getvalue()
+    assert read_csv(tmp_path / "cli" / "noinputs.estimates.csv") == []
+
+
+@pytest.mark.parametrize("name", ["empty.log", "empty.log.gz"])
+def test_an_empty_log_is_an_error_and_nothing_is_written(tmp_path, capsys, name):
+    from tirevs.cli import main
+
+    log = tmp_path / name
+    log.write_bytes(gzip.compress(b"") if name.endswith(".gz") else b"")
+    good = tmp_path / "steady.log.gz"
+    good.write_bytes(STEADY.read_bytes())
+    out = tmp_path / "out"
+    # checked before any log is replayed: not even the good one's outputs appear
+    assert main(["replay", str(good), str(log), "-o", str(out)]) == 1
+    cap = capsys.readouterr()
+    assert cap.err == f"tirevs: error: {log}: empty log, nothing to replay (no output " \
+        "written)\n"
+    assert cap.out == "" and not out.exists()
+
+
+def test_realtime_without_a_bus_is_refused(capsys):
+    from tirevs.cli import main
+
+    assert main(["replay", "--realtime", str(FIX / "special.log"), "-g", "1"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("tirevs: error: replay --realtime needs the bus to play onto: -i ")
+    assert err.count("\n") == 1
 
 
 def _args(**kw):

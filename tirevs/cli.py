@@ -299,7 +299,11 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
         "fast as the CPU allows (deterministic, the frames' own time stamps), writing per log "
         "<stem>.estimates.csv (pandas-readable) and <stem>.tirevs.log (candump -L of the frames "
         "the daemon would have sent) and a summary; several logs run in parallel. With "
-        "--realtime, play the logs onto a bus instead (canplayer's -g/-l/-s).")
+        "--realtime, play the logs onto the bus of -i/-c instead (canplayer's -g/-l/-s).",
+        epilog="Exit status: 0 when every log held the configured inputs; 1 when one held none "
+        "of them (its outputs are written with no estimate, and a warning says so), and on an "
+        "error: an empty or unreadable log, a bad configuration, --realtime without -i "
+        "(nothing is written then); 130 on Ctrl-C.")
     p.add_argument("logs", nargs="+", metavar="LOG",
                    help="CAN logs: candump -L, candump screen output (-ta/-tz/-td/-tA or none), "
                    ".asc, .blf, .trc, .csv, .mf4 (needs asammdf), any of them .gz")

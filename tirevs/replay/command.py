@@ -9,6 +9,7 @@ import threading
 from typing import TextIO
 
 from tirevs.config import ServiceConfig
+from tirevs.errors import TirevsError
 from tirevs.replay.playback import parse_loop, play
 from tirevs.replay.progress import terminal_progress
 from tirevs.replay.runner import exit_code, replay
@@ -41,8 +42,8 @@ def main_replay(args: argparse.Namespace, *, stdout: TextIO | None = None,
                        merge_inputs=bool(opt.get("merge_inputs")),
                        progress=terminal_progress(err), plot=opt.get("plot"),
                        truth=opt.get("truth"), jobs=opt.get("jobs"))
-    for s in summaries:
-        print(s.format_summary(), file=out)
+    for s in summaries:  # the warnings once, on stderr
+        print(s.format_summary(warnings=False), file=out)
     for s in summaries:
         for w in s.warnings:
             print(f"tirevs: warning: {w}", file=err)
@@ -55,6 +56,11 @@ def _main_play(args: argparse.Namespace, config: ServiceConfig, out: TextIO) -> 
     from tirevs.daemon.bus import open_bus
 
     opt = vars(args)
+    if not opt.get("interface"):
+        # the config's bus is for the daemon; played onto its (default: in-process virtual)
+        # bus the frames would reach no one
+        raise TirevsError("replay --realtime needs the bus to play onto: -i IFACE -c CHANNEL "
+                          "(e.g. -i socketcan -c vcan0)")
     cfg = config.with_bus(opt.get("interface"), opt.get("channel"))
     bus = open_bus(cfg.bus)
     stop = threading.Event()

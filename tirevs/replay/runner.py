@@ -3,14 +3,15 @@ worker processes when there are several (results in the input order)."""
 
 from __future__ import annotations
 
+import gzip
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from tirevs.config import ServiceConfig
-from tirevs.errors import TirevsError
-from tirevs.logs import FORMATS, open_log
+from tirevs.errors import LogFormatError, TirevsError
+from tirevs.logs import FORMATS, detect_format, open_log
 from tirevs.replay.outputs import output_paths
 from tirevs.replay.plot import require_matplotlib
 from tirevs.replay.progress import ReplayProgress
@@ -73,6 +74,8 @@ def replay(config: ServiceConfig, log_paths: Sequence[str | os.PathLike], *,
         raise TirevsError(f"unknown log format {fmt!r} (known: {', '.join(FORMATS)})")
     for p in paths:
         open_log(p, fmt)  # fail early, naming the file, before any work
+        if _is_empty(p, fmt):
+            raise TirevsError(f"{p}: empty log, nothing to replay (no output written)")
     if plot is not None:
         require_matplotlib()
     outs = output_paths(paths, out_dir)
@@ -102,6 +105,16 @@ def replay(config: ServiceConfig, log_paths: Sequence[str | os.PathLike], *,
                                         s.elapsed_s, done=True))
             results.append(s)
     return results
+
+
+def _is_empty(path: Path, fmt: str | None) -> bool:
+    """Whether the log holds no byte at all (once decompressed)."""
+    _, compressed = detect_format(path, fmt)
+    try:
+        with (gzip.open(path, "rb") if compressed else open(path, "rb")) as f:
+            return f.read(1) == b""
+    except (OSError, EOFError) as exc:
+        raise LogFormatError(f"{path}: cannot read: {exc}") from None
 
 
 def exit_code(summaries: Sequence[ReplaySummary]) -> int:

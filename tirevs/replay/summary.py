@@ -73,8 +73,9 @@ class ReplaySummary:
     def span_s(self) -> float:
         return self.last_s - self.first_s if self.frames else 0.0
 
-    def format_summary(self) -> str:
-        """A few lines for a person: counts, inputs, outputs, warnings."""
+    def format_summary(self, warnings: bool = True) -> str:
+        """A few lines for a person: counts, inputs, outputs and (with ``warnings``) the
+        warnings."""
         lines = []
         rate = self.frames / self.elapsed_s if self.elapsed_s > 0 else math.inf
         lines.append(f"{self.log} ({self.format}, {_size(self.size_bytes)}): {self.frames} "
@@ -112,7 +113,7 @@ class ReplaySummary:
             lines.append(f"    +{t - self.first_s:.3f} s {wheel}: {level_name(level)}")
         wrote = [self.csv_path, self.log_path] + ([self.plot_path] if self.plot_path else [])
         lines.append(f"  wrote {', '.join(wrote)}")
-        for w in self.warnings:
+        for w in self.warnings if warnings else ():
             lines.append(f"  warning: {w}")
         return "\n".join(lines)
 
