@@ -98,6 +98,37 @@ def test_dbc_files_load_strict_as_extended_j1939(
         assert message.length == 8, name
 
 
+def test_output_cycle_times_are_what_the_shipped_configs_send(
+    out_db: cantools.database.can.Database,
+) -> None:
+    """GenMsgCycleTime as SavvyCAN and Vector tools read it: per tire location (the
+    messages carry one tire each), TIREVS_EST every 1 / estimate_rate_hz, TIRE1 and TIRE2
+    every tire_period_s; and the J1939 attributes those tools match on."""
+    import yaml
+
+    root = DBC_DIR.parent
+    by_name = {m.name: m for m in out_db.messages}
+    configs = [*sorted((root / "configs").glob("*.yaml")), root / "docker" / "tirevs.yaml"]
+    rates = []
+    for path in configs:
+        data = yaml.safe_load(path.read_text()) or {}
+        if "wheels" not in data:
+            continue  # not a service configuration (the truck, Table III)
+        output = data.get("output") or {}
+        rates.append(path.name)
+        assert by_name["TIREVS_EST"].cycle_time == pytest.approx(
+            1000.0 / output.get("estimate_rate_hz", 10.0)), path
+        for name in ("TIRE1", "TIRE2"):
+            assert by_name[name].cycle_time == pytest.approx(
+                1000.0 * output.get("tire_period_s", 10.0)), (path, name)
+    assert {"paper-truck-virtual.yaml", "tirevs.yaml"} <= set(rates)
+    assert out_db.dbc.attributes["ProtocolType"].value == "J1939"
+    frame_format = out_db.dbc.attribute_definitions["VFrameFormat"]
+    assert frame_format.choices[3] == "J1939PG"
+    for m in out_db.messages:
+        assert m.dbc.attributes["VFrameFormat"].value == 3, m.name
+
+
 def test_estimate_layout_fills_64_bits_and_reserves_all_ones(
     out_db: cantools.database.can.Database,
 ) -> None:
