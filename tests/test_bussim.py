@@ -46,6 +46,7 @@ from tirevs.sim import (
     simulate,
 )
 from tirevs.sim.scenario import Measurement, SpeedProfile
+from tirevs.sim.truth import TruthRow
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -83,7 +84,8 @@ def drive(paper_scenario, duration_s, *, step_s=1e-3, events=(), noise_level=Non
 
 def truth_arrays(rows, location):
     mine = [r for r in rows if r.location == location]
-    return {name: np.array([getattr(r, name) for r in mine]) for name in TRUTH_COLUMNS}
+    return {f.name: np.array([getattr(r, f.name) for r in mine])
+            for f in dataclasses.fields(TruthRow)}
 
 
 # --------------------------------------------------------------------------------------------
@@ -302,10 +304,12 @@ def test_truth_csv_columns_and_rows(config, paper_scenario, tmp_path):
         reader = csv.DictReader(f)
         assert tuple(reader.fieldnames) == TRUTH_COLUMNS
         rows = list(reader)
-    assert [int(r["location"]) for r in rows[:2]] == [0x10, 0x11]
+    assert [int(r["tire_location"]) for r in rows[:2]] == [0x10, 0x11]
     table = np.genfromtxt(path, delimiter=",", names=True)
     assert table.dtype.names == TRUTH_COLUMNS
-    np.testing.assert_allclose(table["t_s"][::2], np.arange(20) * 0.1, atol=1e-9)
+    # on the clock of the simulator's candump log
+    np.testing.assert_allclose(table["timestamp"][::2], DEFAULT_EPOCH_S + np.arange(20) * 0.1,
+                               rtol=0, atol=1e-6)
     via_frames: list = []
     for _ in sim.frames(on_truth=via_frames.append):
         pass

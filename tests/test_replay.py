@@ -57,8 +57,8 @@ def read_csv(path):
 
 def truth_at(t):
     rows = read_csv(FIX / "steady-truth.csv")
-    rows = [r for r in rows if r["location"] == "16"]
-    ts = [float(r["t_s"]) for r in rows]
+    rows = [r for r in rows if r["tire_location"] == "16"]
+    ts = [float(r["timestamp"]) for r in rows]
     k = min(range(len(ts)), key=lambda i: abs(ts[i] - t))
     return rows[k]
 
@@ -77,7 +77,7 @@ def test_steady_drive_estimates(steady):
         assert 15.0 < float(r["temperature_degc"]) < 40.0
         assert 0.48 < float(r["radius_m"]) < 0.50
         assert 0.004 < float(r["crr"]) < 0.008
-        assert r["warning"] == "2" and r["reason"] == "ok"
+        assert (r["warning"], r["warning_code"], r["reason"]) == ("no warning", "2", "ok")
     late = [r for r in valid if float(r["timestamp"]) - t0 > 5.0]
     err = [float(r["pressure_kpa"]) - float(truth_at(float(r["timestamp"]))["pressure_kpa"])
            for r in late]
@@ -87,7 +87,8 @@ def test_steady_drive_estimates(steady):
     # not valid rows have empty estimates (NaN for pandas) and warning 7
     for r in rows:
         if r["valid"] == "0":
-            assert r["pressure_kpa"] == "" and r["warning"] == "7"
+            assert r["pressure_kpa"] == "" and r["warning_code"] == "7"
+            assert r["warning"] == "not available"
     # one row per wheel per estimate period (10 Hz)
     stamps = sorted({float(r["timestamp"]) for r in rows})
     assert len(stamps) == steady.estimates_written // 2
@@ -466,3 +467,45 @@ def test_batches_equal_frame_by_frame_on_a_hostile_log(config, tmp_path, monkeyp
         assert why.get(reason, 0) > 0, (reason, why)
     assert fast.resets > 0 and fast.out_of_order >= 0
     assert fast.frames_sent.get("claim", 0) >= 2  # the first claim, and the answer
+
+
+def test_the_estimates_join_the_simulators_truth_as_they_are(config, tmp_path):
+    """simulate --log --truth, then replay: the two CSVs share the names and the clock, so
+    an as-of join on (tire_location, timestamp) pairs them with no arithmetic (here with
+    the csv module; pandas.merge_asof(est, truth, on="timestamp", by="tire_location") is
+    the same)."""
+    import bisect
+
+    from tirevs.sim import TRUTH_COLUMNS, load_scenario, run_simulation
+
+    sc = load_scenario(ROOT / "configs" / "scenarios" / "paper-bus.yaml")
+    sc = dataclasses.replace(sc, duration_s=12.0)
+    log, truth_csv = tmp_path / "drive.log", tmp_path / "truth.csv"
+    run_simulation(config, sc, log_path=log, truth_path=truth_csv, background=False)
+    [s] = replay(config, [log], out_dir=tmp_path / "out", jobs=1)
+    shared = set(CSV_COLUMNS) & set(TRUTH_COLUMNS)
+    assert {"timestamp", "tire_location", "pressure_kpa", "temperature_degc", "radius_m",
+            "crr", "v_mps", "omega_radps"} <= shared
+    truth: dict[str, tuple[list[float], list[dict]]] = {}
+    for r in read_csv(truth_csv):
+        ts, rows = truth.setdefault(r["tire_location"], ([], []))
+        ts.append(float(r["timestamp"]))
+        rows.append(r)
+    est = [r for r in read_csv(s.csv_path) if r["valid"] == "1"]
+    assert {r["tire_location"] for r in est} == set(truth) == {"16", "17"}
+    t_first = float(est[0]["timestamp"])
+    joined = 0
+    for r in est:
+        ts, rows = truth[r["tire_location"]]
+        t = float(r["timestamp"])
+        k = bisect.bisect_right(ts, t) - 1  # the last truth row at or before the estimate
+        assert k >= 0
+        assert 0.0 <= t - ts[k] < 0.1 + 1e-6  # the truth comes every 100 ms
+        tr = rows[k]
+        # the measured speed is the truth's within the DBC's resolution and the noise
+        assert float(r["v_mps"]) == pytest.approx(float(tr["v_mps"]), rel=0.02)
+        if t - t_first > 6.0:  # past the start-up transient: the paper's 1 % pressure
+            assert float(r["pressure_kpa"]) == pytest.approx(float(tr["pressure_kpa"]),
+                                                             rel=0.01)
+            joined += 1
+    assert joined > 2 * 50

@@ -129,7 +129,8 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
     _add_bus_args(p)
     p.add_argument("--log", type=Path, help="write a candump -L log instead of (or, with "
                    "-i, beside) sending")
-    p.add_argument("--truth", type=Path, help="write the ground truth to this CSV")
+    p.add_argument("--truth", type=Path, help="write the ground truth to this CSV (time "
+                   "stamped on the --log's clock, columns named as replay's estimates CSV)")
     p.add_argument("--realtime", action="store_true",
                    help="pace the frames in real time (default: as fast as possible)")
     p.add_argument("--duration", type=float, help="override the scenario's duration [s]")
@@ -321,7 +322,8 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plot", metavar="FILE.png",
                    help="estimates against time per wheel, warnings marked (needs matplotlib)")
     p.add_argument("--truth", metavar="FILE.csv", help="ground truth for the plot (the "
-                   "simulator's CSV: t_s, location, pressure_kpa, temperature_degc, ...)")
+                   "simulator's CSV: timestamp, tire_location, pressure_kpa, ..., on the "
+                   "log's clock, so it joins the estimates CSV on tire_location, timestamp)")
     p.add_argument("--realtime", action="store_true",
                    help="play the logs onto the bus of -i/-c with their original timing")
     p.add_argument("-i", "--interface", help="--realtime: python-can interface")

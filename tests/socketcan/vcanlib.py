@@ -632,14 +632,15 @@ class TimeMap:
 
 
 def truth(path: Path) -> dict[int, dict[str, np.ndarray]]:
-    """The simulator's truth CSV by location: t_s, pressure_kpa, radius_m, ... arrays."""
+    """The simulator's truth CSV by tire location: timestamp (the log's clock),
+    pressure_kpa, radius_m, ... arrays."""
     import csv
     cols: dict[int, dict[str, list[float]]] = {}
     with open(path, newline="") as f:
         for row in csv.DictReader(f):
-            c = cols.setdefault(int(row["location"]), {})
+            c = cols.setdefault(int(row["tire_location"]), {})
             for k, v in row.items():
-                if k != "location":
+                if k != "tire_location":
                     c.setdefault(k, []).append(float(v))
     return {loc: {k: np.array(v) for k, v in c.items()} for loc, c in cols.items()}
 
@@ -649,9 +650,8 @@ def against_truth(est: Estimates, tr: dict[str, np.ndarray]) -> tuple[float, flo
     pressure error and the mean relative radius error, and the number of estimates."""
     v = est.valid()
     v = v.where(v.t - EPOCH_S >= STEADY_AFTER_S)
-    t_sim = v.t - EPOCH_S
-    p = np.interp(t_sim, tr["t_s"], tr["pressure_kpa"])
-    r = np.interp(t_sim, tr["t_s"], tr["radius_m"])
+    p = np.interp(v.t, tr["timestamp"], tr["pressure_kpa"])
+    r = np.interp(v.t, tr["timestamp"], tr["radius_m"])
     return (float(np.max(np.abs(v.pressure_kpa - p) / p)),
             float(np.mean(np.abs(v.radius_m - r) / r)), len(v.t))
 

@@ -10,13 +10,18 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from tirevs.engine.engine import WheelReport
+from tirevs.engine.warning import level_name
 
 __all__ = ["CSV_COLUMNS", "csv_header", "csv_row", "output_paths"]
 
-#: columns of ``<stem>.estimates.csv``
+#: columns of ``<stem>.estimates.csv``: ``timestamp`` on the log's clock, ``tire_location``
+#: (SPN 929), the quantities under the names of the simulator's truth CSV
+#: (:data:`tirevs.sim.truth.TRUTH_COLUMNS`, which joins on ``tire_location, timestamp``),
+#: ``warning`` the level's name (:func:`~tirevs.engine.warning.level_name`) and
+#: ``warning_code`` its TIRE1 code (SPN 2587)
 CSV_COLUMNS = ("timestamp", "wheel", "tire_location", "valid", "reason", "pressure_kpa",
-               "temperature_degc", "radius_m", "crr", "warning", "loss_fraction", "quality",
-               "v_mps", "omega_radps")
+               "temperature_degc", "radius_m", "crr", "warning", "warning_code",
+               "loss_fraction", "quality", "v_mps", "omega_radps")
 #: what ``<stem>`` leaves out of a log's name
 _FORMAT_SUFFIXES = (".log", ".asc", ".blf", ".trc", ".csv", ".mf4", ".txt", ".candump")
 
@@ -64,8 +69,8 @@ def csv_row(r: WheelReport) -> str:
         # the common case in one format (a sum is finite only if every term is)
         return (f"{r.t_s:.6f},{name},{r.location},1,{_csv_text(r.reason)},"
                 f"{e.pressure_pa / 1000.0:.3f},{e.temperature_degc:.3f},{e.radius_m:.6f},"
-                f"{e.crr:.7f},{r.warning},{r.loss_fraction:.5f},{r.quality},{e.v_mps:.4f},"
-                f"{e.omega_radps:.4f}\n")
+                f"{e.crr:.7f},{level_name(r.warning)},{r.warning},{r.loss_fraction:.5f},"
+                f"{r.quality},{e.v_mps:.4f},{e.omega_radps:.4f}\n")
     if r.valid:
         vals = (_fmt(e.pressure_pa / 1000.0, ".3f"), _fmt(e.temperature_degc, ".3f"),
                 _fmt(e.radius_m, ".6f"), _fmt(e.crr, ".7f"), _fmt(r.loss_fraction, ".5f"),
@@ -73,8 +78,8 @@ def csv_row(r: WheelReport) -> str:
     else:
         vals = ("",) * 7
     return (f"{r.t_s:.6f},{name},{r.location},{1 if r.valid else 0},{_csv_text(r.reason)},"
-            f"{vals[0]},{vals[1]},{vals[2]},{vals[3]},{r.warning},{vals[4]},{r.quality},"
-            f"{vals[5]},{vals[6]}\n")
+            f"{vals[0]},{vals[1]},{vals[2]},{vals[3]},{level_name(r.warning)},{r.warning},"
+            f"{vals[4]},{r.quality},{vals[5]},{vals[6]}\n")
 
 
 def _csv_text(s: str) -> str:

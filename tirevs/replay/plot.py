@@ -28,7 +28,8 @@ def require_matplotlib() -> Any:
 
 
 def _read_truth(path: Path) -> dict[int, dict[str, list[float]]]:
-    need = ("t_s", "location", "pressure_kpa", "temperature_degc", "radius_m", "crr")
+    need = ("timestamp", "tire_location", "pressure_kpa", "temperature_degc", "radius_m",
+            "crr")
     out: dict[int, dict[str, list[float]]] = {}
     try:
         with open(path, encoding="utf-8", newline="") as f:
@@ -38,12 +39,12 @@ def _read_truth(path: Path) -> dict[int, dict[str, list[float]]]:
                 raise TirevsError(f"{path}: truth CSV lacks column(s) {', '.join(missing)}")
             for lineno, row in enumerate(rd, 2):
                 try:
-                    loc = int(row["location"], 0)
+                    loc = int(row["tire_location"], 0)
                     vals = {k: float(row[k]) if row[k] not in ("", None) else math.nan
-                            for k in need if k != "location"}
+                            for k in need if k != "tire_location"}
                 except ValueError as exc:
                     raise TirevsError(f"{path}:{lineno}: {exc}") from None
-                d = out.setdefault(loc, {k: [] for k in need if k != "location"})
+                d = out.setdefault(loc, {k: [] for k in need if k != "tire_location"})
                 for k, v in vals.items():
                     d[k].append(v)
     except OSError as exc:
@@ -84,9 +85,9 @@ def plot_estimates(rows: Sequence[WheelReport], path: str | os.PathLike, *,
     """PNG of pressure, temperature, radius and rolling resistance against time per wheel.
 
     Time is in seconds from ``t0`` (the start of the log). Invalid estimates are gaps;
-    warning changes are vertical lines (red: raised, green: cleared). ``truth`` rows are
-    dashed; their time stamps are taken on the log clock, or as seconds from the start of
-    the log when they are all far below ``t0`` (a simulator's own clock).
+    warning changes are vertical lines (red: raised, green: cleared). ``truth`` rows (the
+    simulator's truth CSV, :data:`tirevs.sim.truth.TRUTH_COLUMNS`, on the log's clock) are
+    dashed.
     """
     series = EstimateSeries()
     for r in rows:
@@ -111,10 +112,7 @@ def plot_series(series: EstimateSeries, path: str | os.PathLike, *,
             ax.set_ylabel(label)
         td = tru.get(loc)
         if td:
-            ts = td["t_s"]
-            # truth on the simulator's own clock (from 0) beside a log on the epoch clock
-            shift = t0 if ts and t0 > 1e6 and max(ts) < t0 - 1e6 else 0.0
-            tt = [t + shift - t0 for t in ts]
+            tt = [t - t0 for t in td["timestamp"]]  # the truth is on the log's clock
             for ax, (key, _) in zip(axes, panels):
                 ax.plot(tt, td[key], color=c, lw=1.0, ls="--", label=f"truth 0x{loc:02X}")
     for t, _, level in warning_events:

@@ -50,7 +50,8 @@ def replay(config: ServiceConfig, log_paths: Sequence[str | os.PathLike], *,
         PNG of the estimates against time (needs matplotlib); with several logs,
         ``<plot stem>-<log stem>.png`` beside it.
     truth : path, optional
-        Ground-truth CSV (``t_s, location, pressure_kpa, temperature_degc, radius_m, crr``)
+        Ground-truth CSV (``timestamp`` on the log's clock, ``tire_location``,
+        ``pressure_kpa``, ``temperature_degc``, ``radius_m``, ``crr``: the simulator's)
         overlaid on the plot.
     jobs : int, optional
         Worker processes for several logs (default: one per core, at most one per log);

@@ -103,7 +103,8 @@ def run_simulation(
     log_path : path, optional
         candump ``-L`` log to write (channel ``channel``, time stamps ``epoch_s + t``).
     truth_path : path, optional
-        Ground-truth CSV to write (:data:`TRUTH_COLUMNS`, every 100 ms per wheel).
+        Ground-truth CSV to write (:data:`TRUTH_COLUMNS`, every 100 ms per wheel), time
+        stamped like the log (``epoch_s + t``), so that it joins replay's estimates.
     realtime : bool
         Pace the frames at their own time stamps (sleeping on ``stop_event``).
     stop_event : threading.Event, optional
@@ -129,7 +130,7 @@ def run_simulation(
         if log_path is not None:
             log_out = files.enter_context(CandumpWriter(log_path, channel, epoch_s=epoch_s))
         if truth_path is not None:
-            truth_out = files.enter_context(TruthCsvWriter(truth_path))
+            truth_out = files.enter_context(TruthCsvWriter(truth_path, epoch_s=epoch_s))
         frames = playout(sim.frames(on_truth=truth_out.write if truth_out is not None else None))
         last_t = 0.0
         for t_s, arbitration_id, data in _with_progress(frames, progress, sim.duration_s):

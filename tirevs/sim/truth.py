@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import dataclasses
 import os
 from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import IO, Final
 
-from tirevs.logs.candump import TextSink
+from tirevs.logs.candump import DEFAULT_EPOCH_S, TextSink
 
 
 @dataclass(frozen=True, slots=True)
@@ -48,21 +47,30 @@ class TruthRow:
     torque_nm: float
 
 
-TRUTH_COLUMNS: Final = tuple(f.name for f in dataclasses.fields(TruthRow))
-"""The truth CSV's header: the fields of :class:`TruthRow`."""
+TRUTH_COLUMNS: Final = ("timestamp", "tire_location", "v_mps", "omega_radps",
+                         "temperature_degc", "pressure_kpa", "radius_m", "crr", "torque_nm")
+"""The truth CSV's header: the fields of :class:`TruthRow`, with the names of replay's
+estimates CSV (:data:`tirevs.replay.outputs.CSV_COLUMNS`) where they are the same thing:
+``timestamp`` is on the clock of the candump log the simulator writes (``epoch_s + t_s``)
+and ``tire_location`` is the SPN 929 location, so the two files join on
+``(tire_location, timestamp)`` as they are (an as-of join: each estimate with the last
+truth row at or before it)."""
 
 
 class TruthCsvWriter(TextSink):
-    """Writes :class:`TruthRow` records as CSV with the header :data:`TRUTH_COLUMNS`."""
+    """Writes :class:`TruthRow` records as CSV with the header :data:`TRUTH_COLUMNS`,
+    time stamped ``epoch_s + t_s`` like the simulator's candump log."""
 
-    def __init__(self, path_or_file: str | os.PathLike[str] | IO[str]) -> None:
+    def __init__(self, path_or_file: str | os.PathLike[str] | IO[str], *,
+                 epoch_s: float = DEFAULT_EPOCH_S) -> None:
         super().__init__(path_or_file)
         self.file.write(",".join(TRUTH_COLUMNS) + "\n")
+        self.epoch_s = epoch_s
         self.count = 0
 
     def write(self, r: TruthRow) -> None:
         self.file.write(
-            f"{r.t_s:.6f},{r.location},{r.v_mps:.9g},{r.omega_radps:.9g},"
+            f"{self.epoch_s + r.t_s:.6f},{r.location},{r.v_mps:.9g},{r.omega_radps:.9g},"
             f"{r.temperature_degc:.9g},{r.pressure_kpa:.9g},{r.radius_m:.9g},{r.crr:.9g},"
             f"{r.torque_nm:.9g}\n"
         )
@@ -75,10 +83,11 @@ class TruthCsvWriter(TextSink):
         self.close()
 
 
-def write_truth_csv(rows: Iterable[TruthRow], path_or_file: str | os.PathLike[str] | IO[str]
-                    ) -> int:
-    """Write truth rows as CSV (:data:`TRUTH_COLUMNS`); returns the row count."""
-    with TruthCsvWriter(path_or_file) as out:
+def write_truth_csv(rows: Iterable[TruthRow], path_or_file: str | os.PathLike[str] | IO[str],
+                    *, epoch_s: float = DEFAULT_EPOCH_S) -> int:
+    """Write truth rows as CSV (:data:`TRUTH_COLUMNS`, time stamps ``epoch_s + t_s``);
+    returns the row count."""
+    with TruthCsvWriter(path_or_file, epoch_s=epoch_s) as out:
         for r in rows:
             out.write(r)
         return out.count
