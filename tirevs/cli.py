@@ -237,11 +237,25 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_demo)
 
 
+class _EventHandler(logging.Handler):
+    """Log records into the demo's event lines (shown below its live table)."""
+
+    def __init__(self, events) -> None:
+        super().__init__()
+        self.events = events
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            self.events.append(self.format(record))
+        except Exception:  # noqa: BLE001 - logging's own rule: never raise from a handler
+            self.handleError(record)
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     import dataclasses
 
     from tirevs.sim import load_scenario
-    from tirevs.sim.demo import LEVEL_NAMES, run_demo
+    from tirevs.sim.demo import LEVEL_NAMES, EventLines, run_demo
 
     if args.speed <= 0:
         raise TirevsError("--speed must be > 0")
@@ -251,7 +265,20 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         sc = dataclasses.replace(sc, duration_s=args.duration)
     print(f"tirevs demo: {sc.name}, {sc.duration_s:g} s simulated at {args.speed:g}x on the "
           f"virtual bus; estimates decoded from the daemon's own frames")
-    res = run_demo(cfg, sc, speed=args.speed, out=sys.stdout)
+    if not sys.stdout.isatty():
+        res = run_demo(cfg, sc, speed=args.speed, out=sys.stdout)
+    else:
+        # the table is redrawn in place: the log goes to a region below it, not the terminal
+        events = EventLines()
+        root = logging.getLogger()
+        saved = root.handlers[:]
+        handler = _EventHandler(events)
+        handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+        root.handlers = [handler]
+        try:
+            res = run_demo(cfg, sc, speed=args.speed, out=sys.stdout, events=events)
+        finally:
+            root.handlers = saved
     print(f"\nsimulated {res.simulated_s:.1f} s in {res.wall_s:.1f} s; "
           f"{res.frames_received} frames published by the daemon")
     for name, changes in res.warnings.items():

@@ -11,6 +11,7 @@ the warning state.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 import os
@@ -94,16 +95,42 @@ def _fmt(x: float, spec: str) -> str:
     return format(x, spec) if isinstance(x, (int, float)) and math.isfinite(x) else "  n/a"
 
 
+class EventLines:
+    """The last few log lines, shown in a fixed region below the live table.
+
+    The command line hands the demo's log records here instead of to the terminal (where
+    they would land in the middle of the table being redrawn). ``append`` may be called from
+    any thread (a deque's append is atomic).
+    """
+
+    def __init__(self, maxlen: int = 5) -> None:
+        self.maxlen = maxlen
+        self._lines: collections.deque[str] = collections.deque(maxlen=maxlen)
+        self.count = 0
+
+    def append(self, text: str) -> None:
+        for line in text.splitlines() or [""]:
+            self._lines.append(line)
+        self.count += 1
+
+    def lines(self) -> list[str]:
+        """The last ``maxlen`` lines, oldest first."""
+        return list(self._lines)
+
+
 class _LiveTable:
     """The live table: each wheel's published estimate beside the truth, redrawn in place
-    on a terminal."""
+    on a terminal, with the last log lines (``events``) in a region of fixed height below
+    it. On a terminal every line is cut to its width, so that none wraps and the redraw
+    (cursor up by the lines drawn) lands where the table starts."""
 
     def __init__(self, out: TextIO | None, wheels: dict[int, str], published: _Published,
-                 truth: dict[int, TruthRow]) -> None:
+                 truth: dict[int, TruthRow], events: EventLines | None = None) -> None:
         self._out = out
         self._wheels = wheels
         self._published = published
         self._truth = truth
+        self._events = events
         self._tty = out is not None and hasattr(out, "isatty") and out.isatty()
         self._lines_drawn = 0
 
@@ -134,11 +161,26 @@ class _LiveTable:
         if out is None:
             return
         rows = self.rows(sim_t)
-        if self._tty and self._lines_drawn:
-            out.write(f"\x1b[{self._lines_drawn}F")
-        out.write("\n".join(r + ("\x1b[K" if self._tty else "") for r in rows) + "\n")
+        if self._events is not None:
+            recent = self._events.lines()
+            rows.append(f"log ({self._events.count} lines):" if recent else "log: nothing yet")
+            rows += [f"  {line}" for line in recent]
+            rows += [""] * (self._events.maxlen - len(recent))
+        if self._tty:
+            width = _terminal_width(out)
+            rows = [r[:width - 1] + "\x1b[K" for r in rows]
+            if self._lines_drawn:
+                out.write(f"\x1b[{self._lines_drawn}F")
+        out.write("\n".join(rows) + "\n")
         out.flush()
         self._lines_drawn = len(rows)
+
+
+def _terminal_width(out: TextIO) -> int:
+    try:
+        return os.get_terminal_size(out.fileno()).columns or 80
+    except (AttributeError, OSError, ValueError):
+        return 80
 
 
 def _final_errors(wheels: dict[int, str], published: _Published,
@@ -159,7 +201,8 @@ def _final_errors(wheels: dict[int, str], published: _Published,
 def run_demo(config: ServiceConfig, scenario: Scenario, *, speed: float = 10.0,
              out: TextIO | None = None, refresh_s: float = 0.5,
              stop_event: threading.Event | None = None,
-             clock: Callable[[], float] = time.monotonic) -> DemoResult:
+             clock: Callable[[], float] = time.monotonic,
+             events: EventLines | None = None) -> DemoResult:
     """Run the demo; prints the live table to ``out`` (None: quiet).
 
     Parameters
@@ -167,6 +210,9 @@ def run_demo(config: ServiceConfig, scenario: Scenario, *, speed: float = 10.0,
     speed : float
         Simulated seconds per wall-clock second (1 = real time). The daemon works on the
         frames' own time stamps, so any speed gives the same estimates.
+    events : EventLines, optional
+        Log lines to show below the table (the command line routes the log there while the
+        table is redrawn on a terminal).
     """
     stop = stop_event or threading.Event()
     channel = f"tirevs-demo-{os.getpid()}-{id(stop):x}"
@@ -176,7 +222,7 @@ def run_demo(config: ServiceConfig, scenario: Scenario, *, speed: float = 10.0,
     wheels = {w.location: w.name for w in cfg.wheels}
     truth: dict[int, TruthRow] = {}
     published = _Published(sim.codec)
-    table = _LiveTable(out, wheels, published, truth)
+    table = _LiveTable(out, wheels, published, truth, events)
     service = Service(cfg)
     sender = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
     watcher = can.Bus(interface="virtual", channel=channel)
