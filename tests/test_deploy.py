@@ -328,7 +328,8 @@ def test_the_wheel_ships_configs_and_dbc_and_the_demo_runs_from_an_empty_folder(
     if inst.prefix:
         os.chown(empty, UNPRIVILEGED, UNPRIVILEGED)
     out = subprocess.run(inst.cmd("tirevs", "demo", "--speed", "50", "--duration", "20"),
-                         capture_output=True, text=True, env=inst.env, cwd=empty, timeout=240)
+                         capture_output=True, text=True, env=inst.env, cwd=empty, timeout=240,
+                         check=False)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "paper-bus" in out.stdout and "final error pressure" in out.stdout, out.stdout
     assert list(empty.iterdir()) == []
