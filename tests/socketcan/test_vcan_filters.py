@@ -90,10 +90,10 @@ def test_kernel_filters_keep_unrelated_traffic_out(channel, drive, config, decod
 
     # the estimates are unaffected: those of a replay of what the daemon received (at
     # its time stamps) ...
-    assert [(f.arbitration_id, f.data) for f in engine.inputs] == \
+    assert [(f.arbitration_id, f.data) for f in engine.frames_in] == \
         [(f.arbitration_id, f.data) for f in played if match(f)]
-    vcanlib.keep("filters.engine-inputs.log", engine.inputs)
-    rep = vcanlib.trajectory(config, engine.inputs)
+    vcanlib.keep("filters.engine-inputs.log", engine.frames_in)
+    rep = vcanlib.trajectory(config, engine.frames_in)
     assert h["rejected"] == rep.rejected, (h["rejected"], rep.rejected)
     live = vcanlib.estimates(vcanlib.outputs(frames), decoder)
     assert set(live) == {0x10, 0x11}, sorted(live)

@@ -859,7 +859,8 @@ def explain(est: Estimates, traj: Trajectory, loc: int, frames: int = 300) -> Ex
 
 def recording_engine_class():
     """An :class:`~tirevs.engine.engine.Engine` that remembers the frames it was given
-    (``inputs``, with python-can's time stamps: the kernel's) and, for every poll that
+    (``frames_in``, with python-can's time stamps: the kernel's; not ``inputs``, which is
+    the engine's own input admission) and, for every poll that
     returned frames, the time stamp of the frame just before it and whether the poll came
     right after that frame or from an idle tick (``polls``). Instances are kept in
     ``cls.instances``. Only the observer thread calls it, as the real engine."""
@@ -871,14 +872,14 @@ def recording_engine_class():
         def __init__(self, *args, **kwargs):
             super().__init__(*args, **kwargs)
             self.polls: list[tuple[float, bool, list]] = []
-            self.inputs: list[Frame] = []
+            self.frames_in: list[Frame] = []
             self._t_in: float | None = None
             self._fresh = False
             RecordingEngine.instances.append(self)
 
         def on_frame(self, arbitration_id, data, t_s, **kwargs):
             super().on_frame(arbitration_id, data, t_s, **kwargs)
-            self.inputs.append(Frame(t_s, arbitration_id, bytes(data),
+            self.frames_in.append(Frame(t_s, arbitration_id, bytes(data),
                                      kwargs.get("is_extended", True)))
             self._t_in, self._fresh = t_s, True
 
