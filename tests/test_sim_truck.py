@@ -19,6 +19,7 @@ from tirevs.config import CONFIG_DIR, load_service_config
 from tirevs.errors import ConfigError
 from tirevs.j1939.codec import Ccvs1Frame, Codec, Ebc2Frame, VdsFrame
 from tirevs.j1939.ids import PGN_CCVS1, PGN_EBC2, PGN_VDS, pgn_of, source_address_of
+from tirevs.logs.candump import DEFAULT_EPOCH_S
 from tirevs.sim import BusSimulator, PressureEvent, load_scenario, run_simulation
 from tirevs.sim.scenario import (
     Controller,
@@ -194,12 +195,14 @@ def test_truth_csv_has_every_tire_keyed_by_its_location(tmp_path):
         rows = list(csv.DictReader(f))
     assert tuple(rows[0]) == TIRE_TRUTH_COLUMNS
     expected = {0x00, 0x01, *range(0x10, 0x14), *range(0x20, 0x24), 0x30, 0x31, 0x40, 0x41}
-    assert {int(r["location"]) for r in rows if r["t_s"] == "0.000000"} == expected
+    assert {int(r["tire_location"]) for r in rows
+            if r["timestamp"] == f"{DEFAULT_EPOCH_S:.6f}"} == expected
     assert summary.truth_rows == 14 * 10
     # every tire lost 10 % of its air in the second: diffusion of all tires together
-    last = [r for r in rows if r["t_s"] == "0.900000"]
+    last = [r for r in rows if r["timestamp"] == f"{DEFAULT_EPOCH_S + 0.9:.6f}"]
+    assert len(last) == 14
     for r in last:
-        cold = 900.0 if int(r["location"]) in (0x00, 0x01, 0x30, 0x31, 0x40, 0x41) else 850.0
+        cold = 900.0 if int(r["tire_location"]) in (0x00, 0x01, 0x30, 0x31, 0x40, 0x41) else 850.0
         assert float(r["pressure_kpa"]) == pytest.approx(cold * (1 - 0.09), rel=2e-3)
 
 

@@ -15,6 +15,7 @@ from typing import Sequence
 
 from tirevs import __version__
 from tirevs.errors import TirevsError
+from tirevs.resources import CONFIG_DIR
 
 log = logging.getLogger("tirevs")
 
@@ -183,7 +184,8 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
     _add_bus_args(p)
     p.add_argument("--log", type=Path, help="write a candump -L log instead of (or, with "
                    "-i, beside) sending")
-    p.add_argument("--truth", type=Path, help="write the ground truth to this CSV")
+    p.add_argument("--truth", type=Path, help="write the ground truth to this CSV (time "
+                   "stamped on the --log's clock, columns named as replay's estimates CSV)")
     p.add_argument("--realtime", action="store_true",
                    help="pace the frames in real time (default: as fast as possible)")
     p.add_argument("--duration", type=float, help="override the scenario's duration [s]")
@@ -273,10 +275,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return run_service(cfg, duration_s=args.duration)
 
 
-#: the package's own configs (a source checkout; a wheel ships none: pass --config)
-_CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
-DEFAULT_CONFIG = _CONFIG_DIR / "paper-truck-virtual.yaml"
-DEFAULT_SCENARIO = _CONFIG_DIR / "scenarios" / "paper-bus.yaml"
+#: the package's own configs (shipped in the wheel: tirevs.resources)
+DEFAULT_CONFIG = CONFIG_DIR / "paper-truck-virtual.yaml"
+DEFAULT_SCENARIO = CONFIG_DIR / "scenarios" / "paper-bus.yaml"
 
 
 def _add_demo(sub: argparse._SubParsersAction) -> None:
@@ -296,11 +297,25 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_demo)
 
 
+class _EventHandler(logging.Handler):
+    """Log records into the demo's event lines (shown below its live table)."""
+
+    def __init__(self, events) -> None:
+        super().__init__()
+        self.events = events
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            self.events.append(self.format(record))
+        except Exception:  # noqa: BLE001 - logging's own rule: never raise from a handler
+            self.handleError(record)
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     import dataclasses
 
     from tirevs.sim import load_scenario
-    from tirevs.sim.demo import LEVEL_NAMES, run_demo
+    from tirevs.sim.demo import LEVEL_NAMES, EventLines, run_demo
 
     if args.speed <= 0:
         raise TirevsError("--speed must be > 0")
@@ -310,7 +325,20 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         sc = dataclasses.replace(sc, duration_s=args.duration)
     print(f"tirevs demo: {sc.name}, {sc.duration_s:g} s simulated at {args.speed:g}x on the "
           f"virtual bus; estimates decoded from the daemon's own frames")
-    res = run_demo(cfg, sc, speed=args.speed, out=sys.stdout)
+    if not sys.stdout.isatty():
+        res = run_demo(cfg, sc, speed=args.speed, out=sys.stdout)
+    else:
+        # the table is redrawn in place: the log goes to a region below it, not the terminal
+        events = EventLines()
+        root = logging.getLogger()
+        saved = root.handlers[:]
+        handler = _EventHandler(events)
+        handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+        root.handlers = [handler]
+        try:
+            res = run_demo(cfg, sc, speed=args.speed, out=sys.stdout, events=events)
+        finally:
+            root.handlers = saved
     print(f"\nsimulated {res.simulated_s:.1f} s in {res.wall_s:.1f} s; "
           f"{res.frames_received} frames published by the daemon")
     for name, changes in res.warnings.items():
@@ -359,7 +387,11 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
         "fast as the CPU allows (deterministic, the frames' own time stamps), writing per log "
         "<stem>.estimates.csv (pandas-readable) and <stem>.tirevs.log (candump -L of the frames "
         "the daemon would have sent) and a summary; several logs run in parallel. With "
-        "--realtime, play the logs onto a bus instead (canplayer's -g/-l/-s).")
+        "--realtime, play the logs onto the bus of -i/-c instead (canplayer's -g/-l/-s).",
+        epilog="Exit status: 0 when every log held the configured inputs; 1 when one held none "
+        "of them (its outputs are written with no estimate, and a warning says so), and on an "
+        "error: an empty or unreadable log, a bad configuration, --realtime without -i "
+        "(nothing is written then); 130 on Ctrl-C.")
     p.add_argument("logs", nargs="+", metavar="LOG",
                    help="CAN logs: candump -L, candump screen output (-ta/-tz/-td/-tA or none), "
                    ".asc, .blf, .trc, .csv, .mf4 (needs asammdf), any of them .gz")
@@ -377,7 +409,8 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plot", metavar="FILE.png",
                    help="estimates against time per wheel, warnings marked (needs matplotlib)")
     p.add_argument("--truth", metavar="FILE.csv", help="ground truth for the plot (the "
-                   "simulator's CSV: t_s, location, pressure_kpa, temperature_degc, ...)")
+                   "simulator's CSV: timestamp, tire_location, pressure_kpa, ..., on the "
+                   "log's clock, so it joins the estimates CSV on tire_location, timestamp)")
     p.add_argument("--realtime", action="store_true",
                    help="play the logs onto the bus of -i/-c with their original timing")
     p.add_argument("-i", "--interface", help="--realtime: python-can interface")

@@ -632,14 +632,15 @@ class TimeMap:
 
 
 def truth(path: Path) -> dict[int, dict[str, np.ndarray]]:
-    """The simulator's truth CSV by location: t_s, pressure_kpa, radius_m, ... arrays."""
+    """The simulator's truth CSV by tire location: timestamp (the log's clock),
+    pressure_kpa, radius_m, ... arrays."""
     import csv
     cols: dict[int, dict[str, list[float]]] = {}
     with open(path, newline="") as f:
         for row in csv.DictReader(f):
-            c = cols.setdefault(int(row["location"]), {})
+            c = cols.setdefault(int(row["tire_location"]), {})
             for k, v in row.items():
-                if k != "location":
+                if k != "tire_location":
                     c.setdefault(k, []).append(float(v))
     return {loc: {k: np.array(v) for k, v in c.items()} for loc, c in cols.items()}
 
@@ -649,9 +650,8 @@ def against_truth(est: Estimates, tr: dict[str, np.ndarray]) -> tuple[float, flo
     pressure error and the mean relative radius error, and the number of estimates."""
     v = est.valid()
     v = v.where(v.t - EPOCH_S >= STEADY_AFTER_S)
-    t_sim = v.t - EPOCH_S
-    p = np.interp(t_sim, tr["t_s"], tr["pressure_kpa"])
-    r = np.interp(t_sim, tr["t_s"], tr["radius_m"])
+    p = np.interp(v.t, tr["timestamp"], tr["pressure_kpa"])
+    r = np.interp(v.t, tr["timestamp"], tr["radius_m"])
     return (float(np.max(np.abs(v.pressure_kpa - p) / p)),
             float(np.mean(np.abs(v.radius_m - r) / r)), len(v.t))
 
@@ -859,7 +859,8 @@ def explain(est: Estimates, traj: Trajectory, loc: int, frames: int = 300) -> Ex
 
 def recording_engine_class():
     """An :class:`~tirevs.engine.engine.Engine` that remembers the frames it was given
-    (``recorded``, with python-can's time stamps: the kernel's) and, for every poll that
+    (``frames_in``, with python-can's time stamps: the kernel's; not ``inputs``, which is
+    the engine's own input admission) and, for every poll that
     returned frames, the time stamp of the frame just before it and whether the poll came
     right after that frame or from an idle tick (``polls``). Instances are kept in
     ``cls.instances``. Only the observer thread calls it, as the real engine."""
@@ -871,14 +872,14 @@ def recording_engine_class():
         def __init__(self, *args, **kwargs):
             super().__init__(*args, **kwargs)
             self.polls: list[tuple[float, bool, list]] = []
-            self.recorded: list[Frame] = []
+            self.frames_in: list[Frame] = []
             self._t_in: float | None = None
             self._fresh = False
             RecordingEngine.instances.append(self)
 
         def on_frame(self, arbitration_id, data, t_s, **kwargs):
             super().on_frame(arbitration_id, data, t_s, **kwargs)
-            self.recorded.append(Frame(t_s, arbitration_id, bytes(data),
+            self.frames_in.append(Frame(t_s, arbitration_id, bytes(data),
                                      kwargs.get("is_extended", True)))
             self._t_in, self._fresh = t_s, True
 
