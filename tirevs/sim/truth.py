@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import os
 import dataclasses
+import os
 from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import IO, Final
