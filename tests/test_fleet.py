@@ -112,7 +112,8 @@ def _csv_rows(path: Path) -> list[tuple]:
             rows.append((float(r["timestamp"]), r["wheel"], int(r["tire_location"]),
                          r["valid"] == "1", r["reason"], num(r["pressure_kpa"]),
                          num(r["temperature_degc"]), num(r["radius_m"]), num(r["crr"]),
-                         int(r["warning"]), num(r["loss_fraction"]), int(r["quality"]),
+                         r["warning"], int(r["warning_code"]), num(r["loss_fraction"]),
+                         int(r["quality"]),
                          num(r["v_mps"]), num(r["omega_radps"])))
     return rows
 

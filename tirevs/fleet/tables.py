@@ -33,9 +33,9 @@ ESTIMATES = pa.schema([
     ("log_key", pa.string()), ("timestamp", pa.float64()), ("wheel", pa.string()),
     ("tire_location", pa.int32()), ("valid", pa.bool_()), ("reason", pa.string()),
     ("pressure_kpa", pa.float64()), ("temperature_degc", pa.float64()),
-    ("radius_m", pa.float64()), ("crr", pa.float64()), ("warning", pa.int8()),
-    ("loss_fraction", pa.float64()), ("quality", pa.int8()), ("v_mps", pa.float64()),
-    ("omega_radps", pa.float64())])
+    ("radius_m", pa.float64()), ("crr", pa.float64()), ("warning", pa.string()),
+    ("warning_code", pa.int8()), ("loss_fraction", pa.float64()), ("quality", pa.int8()),
+    ("v_mps", pa.float64()), ("omega_radps", pa.float64())])
 assert tuple(ESTIMATES.names[1:]) == CSV_COLUMNS
 
 WARNINGS = pa.schema([("log_key", pa.string()), ("log", pa.string()),
