@@ -109,7 +109,45 @@ def due_frames(schedules: list[Schedule], j0: int, j_end: int, step_s: float) ->
     return due
 
 
-class BusSimulator:
+class DriveTraffic:
+    """A simulated drive's output: its frames in time order, with the ground truth beside
+    them. Subclasses (:class:`BusSimulator`, :class:`~tirevs.sim.vehicle_traffic.
+    VehicleSimulator`) produce both in ``_run(encode)``: frames as ``(t_s, arbitration_id,
+    data)`` tuples (only with ``encode``) and truth rows."""
+
+    def _run(self, encode: bool) -> Iterator[Frame | object]:
+        raise NotImplementedError
+
+    def frames(self, on_truth: Callable[[object], object] | None = None) -> Iterator[Frame]:
+        """The traffic of the whole drive, in time order, computed as it is consumed.
+
+        Parameters
+        ----------
+        on_truth : callable, optional
+            Called with each truth row (every ``truth_period_s``, each wheel or tire) before
+            the frames of the same or later time are yielded.
+
+        Yields
+        ------
+        tuple of (float, int, bytes)
+            ``(t_s, arbitration_id, data)``: time stamp [s] from the start of the drive, the
+            29-bit identifier, 8 data bytes. Each call starts the drive afresh (same seed,
+            same traffic).
+        """
+        for item in self._run(encode=True):
+            if type(item) is tuple:
+                yield item
+            elif on_truth is not None:
+                on_truth(item)
+
+    def truth_rows(self) -> Iterator[object]:
+        """The ground truth of the whole drive, without encoding any frame (same plant)."""
+        for item in self._run(encode=False):
+            if type(item) is not tuple:
+                yield item
+
+
+class BusSimulator(DriveTraffic):
     """A truck whose monitored wheels run the paper's model, seen through its J1939 traffic.
 
     Parameters
@@ -242,34 +280,6 @@ class BusSimulator:
     def periods_s(self) -> Mapping[str, float]:
         """Period [s] of each input message."""
         return types.MappingProxyType(dict(self._periods))
-
-    def frames(self, on_truth: Callable[[TruthRow], object] | None = None) -> Iterator[Frame]:
-        """The traffic of the whole drive, in time order, computed as it is consumed.
-
-        Parameters
-        ----------
-        on_truth : callable, optional
-            Called with each :class:`TruthRow` (every ``truth_period_s``, each wheel) before
-            the frames of the same or later time are yielded.
-
-        Yields
-        ------
-        tuple of (float, int, bytes)
-            ``(t_s, arbitration_id, data)``: time stamp [s] from the start of the drive, the
-            29-bit identifier, 8 data bytes. Each call starts the drive afresh (same seed,
-            same traffic).
-        """
-        for item in self._run(encode=True):
-            if type(item) is tuple:
-                yield item
-            elif on_truth is not None:
-                on_truth(item)
-
-    def truth_rows(self) -> Iterator[TruthRow]:
-        """The ground truth of the whole drive, without encoding any frame (same plant)."""
-        for item in self._run(encode=False):
-            if type(item) is TruthRow:
-                yield item
 
     def write_truth_csv(self, path_or_file: str | os.PathLike[str] | IO[str]) -> int:
         """Write :meth:`truth_rows` as CSV (:data:`TRUTH_COLUMNS`); returns the row count."""

@@ -62,19 +62,23 @@ class TruthCsvWriter(TextSink):
     """Writes :class:`TruthRow` records as CSV with the header :data:`TRUTH_COLUMNS`,
     time stamped ``epoch_s + t_s`` like the simulator's candump log."""
 
+    columns: tuple[str, ...] = TRUTH_COLUMNS
+
     def __init__(self, path_or_file: str | os.PathLike[str] | IO[str], *,
                  epoch_s: float = DEFAULT_EPOCH_S) -> None:
         super().__init__(path_or_file)
-        self.file.write(",".join(TRUTH_COLUMNS) + "\n")
+        self.file.write(",".join(self.columns) + "\n")
         self.epoch_s = epoch_s
         self.count = 0
 
+    def _cells(self, r: TruthRow | TireTruthRow) -> str:
+        """The cells of :data:`TRUTH_COLUMNS` (no line end)."""
+        return (f"{self.epoch_s + r.t_s:.6f},{r.location},{r.v_mps:.9g},{r.omega_radps:.9g},"
+                f"{r.temperature_degc:.9g},{r.pressure_kpa:.9g},{r.radius_m:.9g},{r.crr:.9g},"
+                f"{r.torque_nm:.9g}")
+
     def write(self, r: TruthRow) -> None:
-        self.file.write(
-            f"{self.epoch_s + r.t_s:.6f},{r.location},{r.v_mps:.9g},{r.omega_radps:.9g},"
-            f"{r.temperature_degc:.9g},{r.pressure_kpa:.9g},{r.radius_m:.9g},{r.crr:.9g},"
-            f"{r.torque_nm:.9g}\n"
-        )
+        self.file.write(self._cells(r) + "\n")
         self.count += 1
 
     def __enter__(self) -> TruthCsvWriter:
@@ -138,28 +142,13 @@ TIRE_TRUTH_COLUMNS: Final = TRUTH_COLUMNS + tuple(
 what a whole truck adds."""
 
 
-class TireTruthCsvWriter(TextSink):
+class TireTruthCsvWriter(TruthCsvWriter):
     """Writes :class:`TireTruthRow` records as CSV with the header :data:`TIRE_TRUTH_COLUMNS`,
     time stamped ``epoch_s + t_s`` like the simulator's candump log."""
 
-    def __init__(self, path_or_file: str | os.PathLike[str] | IO[str], *,
-                 epoch_s: float = DEFAULT_EPOCH_S) -> None:
-        super().__init__(path_or_file)
-        self.file.write(",".join(TIRE_TRUTH_COLUMNS) + "\n")
-        self.epoch_s = epoch_s
-        self.count = 0
+    columns = TIRE_TRUTH_COLUMNS
 
-    def __enter__(self) -> TireTruthCsvWriter:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    def write(self, r: TireTruthRow) -> None:
-        self.file.write(
-            f"{self.epoch_s + r.t_s:.6f},{r.location},{r.v_mps:.9g},{r.omega_radps:.9g},"
-            f"{r.temperature_degc:.9g},{r.pressure_kpa:.9g},{r.radius_m:.9g},{r.crr:.9g},"
-            f"{r.torque_nm:.9g},{r.wheel_radius_m:.9g},{r.load_n:.9g},{r.axle},{r.driven},"
-            f"{r.dual}\n"
-        )
+    def write(self, r: TireTruthRow) -> None:  # type: ignore[override]
+        self.file.write(f"{self._cells(r)},{r.wheel_radius_m:.9g},{r.load_n:.9g},{r.axle},"
+                        f"{r.driven},{r.dual}\n")
         self.count += 1

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import os
 import types
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Final
 
@@ -37,6 +37,7 @@ from tirevs.sim.traffic import (
     DEFAULT_PERIOD_S,
     PHASE_S,
     TRUTH_PERIOD_S,
+    DriveTraffic,
     Schedule,
     due_frames,
     time_order,
@@ -56,7 +57,7 @@ from tirevs.sim.vehicle_plant import (
 _TRAILER_PHASE_S: Final = 0.0110  # the gateway's first frame, apart from the tractor's ECUs
 
 
-class VehicleSimulator:
+class VehicleSimulator(DriveTraffic):
     """Every tire of a truck driving a scenario, as J1939 frames and per-tire truth.
 
     Parameters
@@ -178,23 +179,6 @@ class VehicleSimulator:
     def periods_s(self) -> Mapping[str, float]:
         """Period [s] of each input message (``TRAILER``: the gateway's)."""
         return types.MappingProxyType(dict(self._periods))
-
-    def frames(self, on_truth: Callable[[TireTruthRow], object] | None = None
-               ) -> Iterator[Frame]:
-        """The traffic of the whole drive in time order, as
-        :meth:`tirevs.sim.traffic.BusSimulator.frames`; ``on_truth`` gets every tire's
-        :class:`TireTruthRow` every ``truth_period_s``."""
-        for item in self._run(encode=True):
-            if type(item) is tuple:
-                yield item
-            elif on_truth is not None:
-                on_truth(item)
-
-    def truth_rows(self) -> Iterator[TireTruthRow]:
-        """The ground truth of the whole drive, without encoding any frame (same plant)."""
-        for item in self._run(encode=False):
-            if type(item) is TireTruthRow:
-                yield item
 
     # ------------------------------------------------------------------ the run
     def _schedules(self) -> list[Schedule]:
