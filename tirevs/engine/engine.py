@@ -63,6 +63,9 @@ class Engine:
         self.inputs = Admission(config, self.codec,
                                 [(w.speed_signal, w.brake_radius_m) for w in config.wheels])
         self.stats = EngineStats(self.inputs.state.counts[0])
+        # the compiled path's sender-change counter, read after every frame: a view bound
+        # once (a field of the record row costs four times as much to read)
+        self._sender_changes = self.inputs.state.counts["sender_changes"]
         self.wheels = WheelSet(config, self.inputs, self.stats)
         self.publisher = Publisher(config, self.codec, self.wheels, self.stats, on_warning)
         self._input_keys = frozenset(pgn << 8 for pgn in self.codec.input_pgns)
@@ -152,7 +155,7 @@ class Engine:
         return k, Stop.DONE
 
     def _sender_changed(self) -> bool:
-        return self.stats.counts["sender_changes"] != self.inputs.sender_changes_logged
+        return self._sender_changes[0] != self.inputs.sender_changes_logged
 
     def _after_kernel(self, t: np.ndarray, arb: np.ndarray, length: np.ndarray,
                       payload: np.ndarray, k: int, why: int, polls: bool
