@@ -16,7 +16,7 @@ from typing import Any, Mapping
 from tirevs.errors import ConfigError  # noqa: F401  (re-exported)
 from tirevs.j1939.address import J1939Name
 from tirevs.model import ModelParams
-from tirevs.resources import CONFIG_DIR
+from tirevs.resources import CONFIG_DIR, DBC_DIR
 from tirevs.yamlload import (  # noqa: F401  (read_yaml, load_dataclass: re-exported)
     BAD,
     FieldErrors,
@@ -75,30 +75,42 @@ class BusConfig:
 
 @dataclasses.dataclass(frozen=True, slots=True)
 class DbcConfig:
-    """The DBC files with the input and the output messages (relative to the config)."""
+    """The DBC files with the input and the output messages (relative to the config), and
+    ``context``: the context messages (gating, torque chain); missing file = error, empty =
+    none."""
 
     inputs: tuple[str, ...] = ("../dbc/tirevs-inputs.dbc",)
     outputs: tuple[str, ...] = ("../dbc/tirevs-outputs.dbc",)
+    context: tuple[str, ...] = ("../dbc/tirevs-context.dbc",)
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
 class TorqueConfig:
     """The torque chain from EEC1's percent torque to the torque on one driven wheel.
 
-    ``wheel torque = pct / 100 * engine_reference_torque_nm * gear ratio (ETC2) * axle_ratio
+    ``wheel torque = pct / 100 * reference torque * gear ratio (ETC2) * axle_ratio
     * driveline_efficiency / driven_wheels``. ``gear_ratio`` is used while ETC2 gives none
-    (null: the wheel torque is unknown until ETC2 arrives).
+    (null: the wheel torque is unknown until ETC2 arrives). The reference torque is EC1's
+    (SPN 544, from the bus) with ``reference_torque_source: bus``, and
+    ``engine_reference_torque_nm`` is used until EC1 arrives (null: the wheel torque is
+    unknown until then); with ``config`` it is ``engine_reference_torque_nm`` and EC1 is
+    ignored (a disagreement is logged).
     """
 
-    engine_reference_torque_nm: float = 2000.0
+    engine_reference_torque_nm: float | None = None
     axle_ratio: float = 3.5
     driveline_efficiency: float = 0.95
     driven_wheels: int = 2
     gear_ratio: float | None = None
+    reference_torque_source: str = "bus"
 
     def __post_init__(self) -> None:
-        if self.engine_reference_torque_nm <= 0:
+        if self.engine_reference_torque_nm is not None and self.engine_reference_torque_nm <= 0:
             raise ValueError("engine_reference_torque_nm must be > 0")
+        if self.reference_torque_source not in ("bus", "config"):
+            raise ValueError("reference_torque_source must be bus or config")
+        if self.reference_torque_source == "config" and self.engine_reference_torque_nm is None:
+            raise ValueError("reference_torque_source: config needs engine_reference_torque_nm")
         if self.axle_ratio <= 0:
             raise ValueError("axle_ratio must be > 0")
         if not 0 < self.driveline_efficiency <= 1:
@@ -110,8 +122,15 @@ class TorqueConfig:
 
     @property
     def pct_to_wheel_nm_per_ratio(self) -> float:
-        """Wheel torque [N m] per percent of engine torque and unit of gear ratio."""
-        return (self.engine_reference_torque_nm / 100.0 * self.axle_ratio
+        """Wheel torque [N m] per percent of engine torque and unit of gear ratio, with the
+        configured reference torque (nan: none configured)."""
+        ref = self.engine_reference_torque_nm
+        return self.wheel_nm_per_pct_ratio(ref) if ref is not None else float("nan")
+
+    def wheel_nm_per_pct_ratio(self, reference_torque_nm: float) -> float:
+        """Wheel torque [N m] per percent of engine torque and unit of gear ratio for an
+        engine reference torque [N m] (EC1's or the configured one)."""
+        return (reference_torque_nm / 100.0 * self.axle_ratio
                 * self.driveline_efficiency / self.driven_wheels)
 
 
@@ -417,6 +436,15 @@ class ServiceConfig:
         p = Path(relative)
         return p if p.is_absolute() else (self.base_dir / p)
 
+    def context_paths(self) -> list[Path]:
+        """The ``dbc.context`` files. The default one, for a config whose folder has no
+        ``../dbc`` beside it (one written before the context messages, outside the source
+        tree), is the package's copy (``tirevs/share/dbc``)."""
+        paths = [self.resolve(p) for p in self.dbc.context]
+        if self.dbc.context == DbcConfig().context and not paths[0].is_file():
+            return [DBC_DIR / Path(self.dbc.context[0]).name]
+        return paths
+
     def truck_params(self) -> ModelParams:
         return load_model_params(self.resolve(self.truck))
 
@@ -462,6 +490,9 @@ def load_service_config(path: str | Path) -> ServiceConfig:
         for i, name in enumerate(names):
             if not cfg.resolve(name).is_file():
                 errors.add(f"dbc.{group}[{i}]", f"no such file {cfg.resolve(name)}")
+    for i, context in enumerate(cfg.context_paths()):
+        if not context.is_file():
+            errors.add(f"dbc.context[{i}]", f"no such file {context}")
     truck = cfg.resolve(cfg.truck)
     if not truck.is_file():
         errors.add("truck", f"no such file {truck}")

@@ -25,6 +25,7 @@ from tirevs.engine.calibration import Calibration
 from tirevs.engine.checkpoint import WheelCheckpoint, capture, fingerprint, seed
 from tirevs.engine.kernel import Role, Stop
 from tirevs.engine.publisher import Publisher
+from tirevs.engine.reftorque import ReferenceTorque
 from tirevs.engine.report import OutFrame, Reason, Status, WheelReport, quality_from_sd
 from tirevs.engine.resets import TPRS_PF, Origin, Refusal, ResetRequests
 from tirevs.engine.stats import EngineStats
@@ -66,6 +67,8 @@ class Engine:
                                 [(w.speed_signal, w.brake_radius_m) for w in config.wheels],
                                 [w.source_address for w in config.wheels])
         self.stats = EngineStats(self.inputs.state.counts[0])
+        #: the reference torque the wheel torque is scaled by (EC1 over BAM, or the config)
+        self.reference = ReferenceTorque(config, self.inputs)
         # the compiled path's sender-change counter, read after every frame: a view bound
         # once (a field of the record row costs four times as much to read)
         self._sender_changes = self.inputs.state.counts["sender_changes"]
@@ -204,8 +207,8 @@ class Engine:
     def _python_frame(self, arbitration_id: int, data: bytes, t_s: float, is_extended: bool,
                       is_remote: bool, is_error: bool, is_fd: bool) -> None:
         """The frames the compiled loop leaves to Python: not ordinary data frames, address
-        claims and requests, EBC2's relative speeds, and inputs while a wheel waits to
-        start. Decoded by the codec, admitted and routed by the compiled functions."""
+        claims and requests, BAM transport (EC1), EBC2's relative speeds, and inputs while a
+        wheel waits to start. Decoded by the codec, admitted and routed by the compiled functions."""
         st = self.stats
         st.count("frames")
         key = arbitration_id & PGN_ID_MASK
@@ -216,6 +219,8 @@ class Engine:
             elif pf == TPRS_PF and is_extended and not (is_remote or is_fd) \
                     and self.resets.on_frame(arbitration_id, data, t_s):
                 return
+            elif (pf == 0xEC or pf == 0xEB) and is_extended and not (is_remote or is_fd):
+                self.reference.on_frame(arbitration_id, data, t_s)  # EC1 over BAM
             st.ignored += 1
             return
         rec = self.codec.decode(arbitration_id, data, t_s, is_extended, is_remote=is_remote,
@@ -297,9 +302,10 @@ class Engine:
 
     def can_filters(self) -> list[dict]:
         """Kernel receive filters: the input PGNs from any sender, address claims and
-        requests when the node claims its address, TPRS to our address or to global."""
+        requests when the node claims its address, TPRS to our address or to global, the
+        BAM frames (EC1) when a ``dbc.context`` file defines EC1."""
         return list(self.codec.can_filters()) + self.publisher.claim_filters() \
-            + self.resets.filters()
+            + self.resets.filters() + self.reference.filters()
 
     # ------------------------------------------------------------------ checkpoints
     @property

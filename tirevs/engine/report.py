@@ -33,6 +33,8 @@ class Reason(enum.StrEnum):
     GEAR_STALE = "gear ratio stale"
     DIVERGED = "diverged (reset)"
     CALIBRATING = "calibrating"
+    #: a driven wheel waits for the engine reference torque (EC1; none configured)
+    NO_REFERENCE_TORQUE = "waiting for the reference torque (EC1)"
 
     @property
     def status(self) -> Status:
@@ -40,7 +42,7 @@ class Reason(enum.StrEnum):
         estimator itself marks invalid while its inputs are fresh is stale)."""
         if self is Reason.DIVERGED:
             return Status.DIVERGED
-        if self is Reason.WAITING:
+        if self is Reason.WAITING or self is Reason.NO_REFERENCE_TORQUE:
             return Status.NOT_AVAILABLE
         if self is Reason.CALIBRATING:
             return Status.CALIBRATING

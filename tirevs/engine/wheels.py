@@ -175,6 +175,8 @@ class WheelSet:
         if now - wh.diverged_at < 1.0:
             return Reason.DIVERGED
         if not wh.started:
+            if wh.cfg.driven and not self.inputs.clock["k_torque"] > 0.0:
+                return Reason.NO_REFERENCE_TORQUE  # nan until EC1 (none configured)
             return Reason.WAITING
         stale = self.inputs.stale_s
         if now - self._t_omega[wh.index] > stale[wh.speed_pgn]:

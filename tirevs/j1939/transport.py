@@ -100,6 +100,11 @@ class BamReassembler:
     def _announce(self, sa: int, data: bytes, t_s: float) -> None:
         if data[0] != CONTROL_BAM:
             return
+        # a sender has one BAM session at a time (J1939-21): any new BAM of it, of a PGN
+        # followed or not, ends the one before, whose packets would otherwise take the new
+        # session's
+        if self._sessions.pop(sa, None) is not None:
+            self.drops[Drop.INTERRUPTED] += 1
         pgn = data[5] | data[6] << 8 | data[7] << 16
         if self.pgns is not None and pgn not in self.pgns:
             return
@@ -108,8 +113,6 @@ class BamReassembler:
         if not MIN_SIZE <= size <= MAX_SIZE or packets != -(-size // PACKET_BYTES):
             self.drops[Drop.BAD_ANNOUNCE] += 1
             return
-        if sa in self._sessions:
-            self.drops[Drop.INTERRUPTED] += 1
         self._sessions[sa] = _Session(pgn, size, packets, t_s)
 
     def _packet(self, sa: int, data: bytes, t_s: float) -> Reassembled | None:

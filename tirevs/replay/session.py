@@ -314,6 +314,10 @@ class LogReplay:
                 if p.used and not p.frames:
                     warnings.append(f"{log_path}: input {p.name} never seen: estimates stay "
                                     "not available")
+        if not self.engine.reference.known and any(w.driven for w in self.config.wheels):
+            warnings.append(f"{log_path}: no engine reference torque (no usable EC1 and "
+                            "no torque.engine_reference_torque_nm): the driven wheels' "
+                            "estimates stay not available")
         if frames and not reader.has_timestamps:
             warnings.append(f"{log_path}: the log has no time stamps (candump without -t): "
                             "every frame is at t = 0")
@@ -364,7 +368,8 @@ class LogReplay:
             warning_events=tuple(self.warning_events), resets=stats["resets"],
             out_of_order=stats["out_of_order"], rate_limited=stats.get("rate_limited", 0),
             has_inputs=any(p.used and p.frames for p in inputs), warnings=tuple(warnings),
-            elapsed_s=elapsed, read_to_end=not reader.stopped_early)
+            elapsed_s=elapsed, read_to_end=not reader.stopped_early,
+            reference_torque=self.engine.reference.describe(t0))
 
 
 def _unopened(text: str) -> object:

@@ -70,6 +70,9 @@ class ReplaySummary:
     elapsed_s: float
     #: False if reading stopped before the end of the file (a cut or corrupt compression)
     read_to_end: bool = True
+    #: the engine reference torque over the log (EC1 or the config; "": the config's
+    #: value throughout, no EC1 seen)
+    reference_torque: str = ""
 
     @property
     def span_s(self) -> float:
@@ -103,6 +106,8 @@ class ReplaySummary:
             lines.append(f"  input {p.name}: {p.frames} frames, longest gap {p.longest_gap_s:.3f}"
                          f" s at +{p.longest_gap_at_s:.3f} s, stale {p.stale_s:.3f} s "
                          f"(limit {p.stale_limit_s:g} s){tag}")
+        if self.reference_torque:
+            lines.append(f"  reference torque: {self.reference_torque}")
         sent = ", ".join(f"{v} {k}" for k, v in sorted(self.frames_sent.items()))
         lines.append(f"  outputs: {self.estimates_written} estimate rows; frames {sent or 'none'};"
                      f" warnings raised {self.warnings_raised}, cleared "

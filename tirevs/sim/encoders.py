@@ -57,7 +57,8 @@ class InputEncoders:
     Raises
     ------
     ValueError
-        For a wheel speed signal two wheels share, or a gear ratio that is not positive.
+        For a wheel speed signal two wheels share, a gear ratio that is not positive, or
+        no ``torque.engine_reference_torque_nm`` (EEC1 is sent in percent of it).
     """
 
     def __init__(self, config: ServiceConfig, scenario: Scenario, codec: Codec,
@@ -70,6 +71,8 @@ class InputEncoders:
         self.current_gear = float(current_gear)
         self._prm = prm
         self._k_torque = config.torque.pct_to_wheel_nm_per_ratio
+        if not self._k_torque > 0:  # EEC1's percent needs a reference torque
+            raise ValueError("torque.engine_reference_torque_nm must be set to simulate EEC1")
         self._axle_ratio = config.torque.axle_ratio
         self._n_driven_truck = config.torque.driven_wheels
         self._driven = [w.driven for w in config.wheels]
