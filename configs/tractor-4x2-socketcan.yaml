@@ -13,7 +13,9 @@ dbc:
 truck: paper-truck.yaml    # replace with your truck's model parameters (quarter-car mass, tire data)
 speed_reference: CCVS1.vehicle_speed_mps
 torque:
-  engine_reference_torque_nm: 2600.0   # EC1 SPN 544 of a 13 l engine
+  # EC1 SPN 544 from the bus wins; this (a 13 l engine's) is the fallback until EC1
+  # arrives (leave it out to wait for EC1; README "The engine reference torque")
+  engine_reference_torque_nm: 2600.0
   axle_ratio: 2.64
   driveline_efficiency: 0.95
   driven_wheels: 2                     # single rear axle, twin tires counted as one wheel end

@@ -21,6 +21,8 @@ dbc:
 truck: paper-truck.yaml
 speed_reference: CCVS1.vehicle_speed_mps
 torque:
+  # the fallback until EC1 (SPN 544) arrives: the real drives send EC1 (the truck
+  # file's value, the same), the other simulated drives do not
   engine_reference_torque_nm: 3000.0
   axle_ratio: 3.08
   driveline_efficiency: 0.95
