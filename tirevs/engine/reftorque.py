@@ -117,10 +117,9 @@ class ReferenceTorque:
 
     def _on_ec1(self, data: bytes, t_s: float, sa: int) -> None:
         """A whole EC1 from ``sa``: checked, then used (or, overridden, compared)."""
-        engine = int(self._slots["pinned"][self._eec1_slot])
-        if engine < 0:
-            engine = int(self._slots["sender"][self._eec1_slot]) & 0xFF \
-                if self._slots["sender"][self._eec1_slot] >= 0 else sa
+        eec1 = self._slots[self._eec1_slot]
+        pinned, followed = int(eec1["pinned"]), int(eec1["sender"])
+        engine = pinned if pinned >= 0 else followed & 0xFF if followed >= 0 else sa
         if sa != engine:
             self._bad("foreign", t_s, 1, f"EC1 from 0x{sa:02X}, not from the engine whose "
                       f"EEC1 is followed (0x{engine:02X})")
