@@ -21,6 +21,7 @@ from numba import njit
 
 from tirevs.estimators.base import in_physical_region
 from tirevs.estimators.ekf import ekf_step
+from tirevs.estimators.ekf_mass import ekf_mass_step
 from tirevs.estimators.freeroll import freeroll_step
 from tirevs.estimators.smo import smo_step
 from tirevs.model import FASTMATH
@@ -32,9 +33,11 @@ class Kind(enum.IntEnum):
     EKF = 0
     SMO = 1
     FREEROLL = 2
+    EKF_MASS = 3
 
 
-KIND_OF_STEP = {ekf_step: Kind.EKF, smo_step: Kind.SMO, freeroll_step: Kind.FREEROLL}
+KIND_OF_STEP = {ekf_step: Kind.EKF, smo_step: Kind.SMO, freeroll_step: Kind.FREEROLL,
+                ekf_mass_step: Kind.EKF_MASS}
 
 
 class Role(enum.IntEnum):
@@ -189,6 +192,8 @@ def _step_rows(bank, t):
             ekf_step(s, bank.params[i], bank.gains[i], t, v, w, u)
         elif kind == Kind.SMO:
             smo_step(s, bank.params[i], bank.gains[i], t, v, w, u)
+        elif kind == Kind.EKF_MASS:
+            ekf_mass_step(s, bank.params[i], bank.gains[i], t, v, w, u)
         else:
             freeroll_step(s, bank.params[i], bank.gains[i], t, v, w, u)
         if not in_physical_region(s):

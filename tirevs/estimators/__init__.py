@@ -6,8 +6,8 @@ sample's measurements; the daemon calls it on each CAN frame, replay calls it in
 and :meth:`Estimator.run` feeds a whole recording through the very same compiled step (so
 batch and per-frame results are identical).
 
-Four estimators are provided (``ALL_ESTIMATORS``; a config chooses among the first three,
-``ESTIMATORS``, for its driven wheels):
+Five estimators are provided (``ALL_ESTIMATORS``; a config chooses among all but
+``freeroll``, ``ESTIMATORS``, for its driven wheels):
 
 ``literal``
     The sliding-mode observer of eq. (18) exactly as printed, with the paper's gains.
@@ -24,6 +24,10 @@ Four estimators are provided (``ALL_ESTIMATORS``; a config chooses among the fir
     An extended Kalman filter on the same model (14), with the measurement noise of the
     sensors, a random walk for pressure and a jump detector on the wheel-speed innovation
     that re-opens the pressure covariance when the tire loses (or regains) air quickly.
+``ekf-mass``
+    The EKF with the quarter car's load (its mass and normal force, as a ratio to the
+    configured truck's) a fifth state, learnt online; the torque's quantisation (EEC1's
+    whole percent) in its process noise.
 
 See docs/reproduction.md for the analysis.
 """
@@ -35,18 +39,20 @@ from typing import Any, Mapping
 
 from tirevs.estimators.base import Estimator, EstimatorResult, InitialGuess
 from tirevs.estimators.ekf import EkfGains, ExtendedKalmanFilter
+from tirevs.estimators.ekf_mass import EkfMassGains, MassLearningEkf
 from tirevs.estimators.freeroll import FreeRollGains, FreeRollingEstimator
 from tirevs.estimators.smo import CorrectedSlidingModeObserver, SlidingModeObserver, SmoGains
 from tirevs.model import ModelParams
 
-__all__ = ["ALL_ESTIMATORS", "ESTIMATORS", "EkfGains", "Estimator", "EstimatorResult",
-           "ExtendedKalmanFilter", "FreeRollGains", "FreeRollingEstimator", "InitialGuess",
+__all__ = ["ALL_ESTIMATORS", "ESTIMATORS", "EkfGains", "EkfMassGains", "Estimator",
+           "EstimatorResult", "ExtendedKalmanFilter", "MassLearningEkf", "FreeRollGains", "FreeRollingEstimator", "InitialGuess",
            "SlidingModeObserver", "CorrectedSlidingModeObserver", "SmoGains", "make_estimator"]
 
 ESTIMATORS: dict[str, type[Estimator]] = {
     "literal": SlidingModeObserver,
     "corrected": CorrectedSlidingModeObserver,
     "ekf": ExtendedKalmanFilter,
+    "ekf-mass": MassLearningEkf,
 }
 #: every estimator :func:`make_estimator` builds: those a config's ``estimator.name`` may
 #: choose for the driven wheels (``ESTIMATORS``, the paper's reproduction runs them all) and
