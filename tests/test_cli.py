@@ -24,7 +24,7 @@ def test_reproduce_quick(tmp_path, capsys):
     assert [r["case"] for r in paper] == [0, 1, 2, 3, 4, 5]
     assert paper[0]["e_T"] == 3.4
     combos = {(r["estimator"], r["period_s"], r["case"]) for r in records}
-    for est in ("literal", "corrected", "ekf"):
+    for est in ("literal", "corrected", "ekf", "ekf-mass"):
         for period in (2e-4, 0.02):
             for case in range(6):
                 assert (est, period, case) in combos
