@@ -113,6 +113,9 @@ def run_one(scenario: Scenario, case: int, estimators: Sequence[str], t_end: flo
         errs = paper_errors(sim.t, truth, e, t_end)
         rec = {"estimator": name, "period_s": scenario.measurement.period_s, "case": case,
                **errs.as_dict(), "run_s": round(elapsed, 4)}
+        if hasattr(est, "mass_ratio"):  # ekf-mass: the load it learnt, at the end
+            rec["mass_ratio"] = est.mass_ratio
+            rec["mass_ratio_sd"] = est.mass_ratio_sd()
         records.append(rec)
         if traces is not None:
             traces[name] = {k: v[idx] for k, v in e.items()}
@@ -130,7 +133,8 @@ def paper_records(cases: Iterable[Case]) -> list[dict]:
 
 
 def format_table(records: list[dict], period_s: float, cases: Sequence[Case]) -> str:
-    """The paper's Table III beside each estimator's, for one sampling period."""
+    """The paper's Table III beside each estimator's, for one sampling period (``ekf-mass``'s
+    rows end with the load ratio m it learnt, against the configured truck's mass)."""
     head = f"{'case':>4}  {'estimator':<10} {'e_T %':>9} {'e_P %':>9} {'e_rr %':>9} " \
            f"{'e_R %':>9} {'tc_T s':>8} {'tc_P s':>8}"
     lines = [f"Table III at a {period_s * 1e3:g} ms sampling period (metric (19), %)", head,
@@ -151,9 +155,11 @@ def format_table(records: list[dict], period_s: float, cases: Sequence[Case]) ->
             paper = r["estimator"] == "paper"
             tc_t = "" if paper else fmt(r["tc_T"], ".2f", 8)
             tc_p = "" if paper else fmt(r["tc_P"], ".3f", 8)
+            load = f"  m {r['mass_ratio']:.4f} +- {r['mass_ratio_sd']:.4f}" \
+                if "mass_ratio" in r else ""
             lines.append(f"{c.case:>4}  {r['estimator']:<10} {fmt(r['e_T'], '.3f', 9)} "
                          f"{fmt(r['e_P'], '.3f', 9)} {fmt(r['e_rr'], '.3f', 9)} "
-                         f"{fmt(r['e_R'], '.4f', 9)} {tc_t:>8} {tc_p:>8}")
+                         f"{fmt(r['e_R'], '.4f', 9)} {tc_t:>8} {tc_p:>8}{load}")
         lines.append("")
     return "\n".join(lines)
 
