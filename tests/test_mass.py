@@ -128,6 +128,8 @@ def test_table3_case2_temperature(paper_scenario):
     (rec,), _ = run_one(sc, 2, ["ekf-mass"], sc.duration_s, False)
     assert rec["e_T"] < 9.0
     assert rec["e_P"] < 0.2
+    # the load it reports: 0.805 +- 0.008 measured
+    assert abs(rec["mass_ratio"] - PLANT_RATIO) <= 2.0 * rec["mass_ratio_sd"]
 
 
 def test_engine_runs_the_mass_estimator(paper_scenario):
