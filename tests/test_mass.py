@@ -13,6 +13,8 @@ from framegen import frames_from_sim
 from tirevs.config import load_service_config
 from tirevs.engine.engine import Engine
 from tirevs.estimators import make_estimator
+from tirevs.estimators.ekf_mass import GAIN, EkfMassGains, torque_q
+from tirevs.model import ModelParams
 from tirevs.paper.metrics import paper_errors
 from tirevs.paper.reproduce import case_scenario, load_cases, run_one
 from tirevs.sim import simulate
@@ -86,8 +88,6 @@ def test_whole_percent_torque_stays_within_the_uncertainty(excited):
 
 
 def test_torque_quantum_is_process_noise():
-    from tirevs.estimators.ekf_mass import EkfMassGains, GAIN, torque_q
-    from tirevs.model import ModelParams
     prm = ModelParams().to_array()
     g = EkfMassGains().as_array(25.0)
     # uniform over one 2 N m step: variance 4 / 12 N^2 m^2, held 20 ms, through J = 15
