@@ -105,6 +105,7 @@ def _matmul_t(a, b, out):
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy", _nrt=False)
 def _copy(src, dst):
+    """``dst[:, :] = src`` for 5 x 5 matrices."""
     for i in range(N):
         for j in range(N):
             dst[i, j] = src[i, j]
@@ -320,6 +321,8 @@ class EkfMassGains:
     bounds. ``torque_quantum_nm`` is the wheel torque of one step of the torque signal
     (EEC1's whole percent: engine_reference_torque x gear x axle ratio x efficiency / driven
     wheels / 100; 0: an exact torque) and ``torque_period_s`` the signal's period.
+    ``learn_hold_s``: how long after the first sample and after a pressure jump T and m are
+    held out of the update (the kinematic states converge first).
     """
 
     q_v: float = 1e-6
