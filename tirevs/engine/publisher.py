@@ -4,12 +4,21 @@ limit (a token bucket) and the address claim that must hold before anything is s
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Callable
 
 from tirevs.config import ServiceConfig
-from tirevs.datatypes import NAN
+from tirevs.datatypes import NAN, Estimate
 from tirevs.engine.admission import POLL_CLOCK_BACK_S
-from tirevs.engine.report import OutFrame, Reason, WheelReport, quality_from_sd
+from tirevs.engine.plausibility import standard_deviations
+from tirevs.engine.report import (
+    ALL_OK,
+    OutFrame,
+    Quantities,
+    Reason,
+    WheelReport,
+    quality_from_sd,
+)
 from tirevs.engine.stats import EngineStats
 from tirevs.engine.warning import NO_WARNING, NOT_AVAILABLE, UNDER
 from tirevs.engine.wheels import Wheel, WheelSet
@@ -21,6 +30,16 @@ from tirevs.j1939.ids import PGN_ADDRESS_CLAIMED, PGN_REQUEST
 ANSWERS_KEPT = 64
 #: the TIREVS_EST status of an estimate not valid for each reason (:attr:`Reason.status`)
 _STATUS_OF = {reason: int(reason.status) for reason in Reason}
+#: no standard deviations (the checks of a wheel not valid only keep the twin's time)
+_NO_SD = (NAN, NAN, NAN, NAN)
+
+
+def _published(e: Estimate, q: Quantities) -> Estimate:
+    """``e`` with nan in place of every quantity not available."""
+    return replace(e, pressure_pa=e.pressure_pa if q.pressure is Reason.OK else NAN,
+                   temperature_degc=e.temperature_degc if q.temperature is Reason.OK else NAN,
+                   radius_m=e.radius_m if q.radius is Reason.OK else NAN,
+                   crr=e.crr if q.crr is Reason.OK else NAN)
 
 
 def _frame_budget(config: ServiceConfig) -> TokenBucket:
@@ -138,20 +157,35 @@ class Publisher:
 
     def report(self, wh: Wheel, now_s: float, monitor: bool = False
                ) -> tuple[WheelReport, bool]:
-        """One wheel's view; with ``monitor`` the warning monitor takes the estimate first.
-        Returns the report and whether the warning level changed."""
+        """One wheel's view; with ``monitor`` the warning monitor takes the estimate first
+        (and the plausibility checks advance: the publishing path). Returns the report and
+        whether the warning level changed."""
         reason = self.wheels.reason(wh, now_s)
         e = wh.est.estimate()
         valid = reason is Reason.OK and e.valid
         changed = False
-        if monitor and valid:
-            changed = wh.monitor.update(
-                now_s, e.pressure_pa / 1000.0 - self.wheels.warning_offset_kpa[wh.index],
-                e.temperature_degc)
-        level = wh.monitor.level if valid else NOT_AVAILABLE
+        if valid:
+            sd = standard_deviations(wh.est, e, wh.prm)
+            q = wh.checks.check(now_s, e, sd, update=monitor)
+            quality = quality_from_sd(sd[0] / 100.0)
+            if monitor and q.pressure is Reason.OK:
+                # the gas-law reference takes the estimator's temperature unless it left
+                # the physical bounds (an uncertain one costs 1 % per 3 K at most)
+                temp = e.temperature_degc if q.temperature is not Reason.OUT_OF_BOUNDS \
+                    else NAN
+                changed = wh.monitor.update(
+                    now_s, e.pressure_pa / 1000.0 - self.wheels.warning_offset_kpa[wh.index],
+                    temp)
+            if q is not ALL_OK:
+                e = _published(e, q)
+        else:
+            if monitor and e.valid and wh.started:
+                wh.checks.check(now_s, e, _NO_SD, update=True)  # the twin keeps time
+            q = Quantities.all(reason if reason is not Reason.OK else Reason.WAITING)
+            quality = 7
+        level = wh.monitor.level if valid and q.pressure is Reason.OK else NOT_AVAILABLE
         return WheelReport(now_s, wh.cfg.name, wh.cfg.location, e, valid, reason, level,
-                           wh.monitor.loss_fraction,
-                           quality_from_sd(wh.est.pressure_sd_bar()) if valid else 7), changed
+                           wh.monitor.loss_fraction, quality, q), changed
 
     def _due(self, now_s: float) -> list[OutFrame]:
         frames: list[OutFrame] = []
@@ -195,9 +229,11 @@ class Publisher:
     def _estimate_frame(self, now: float, wh: Wheel, r: WheelReport) -> OutFrame:
         e = r.estimate
         vals = (e.pressure_pa, e.temperature_degc, e.radius_m, e.crr) if r.valid else \
-            (NAN, NAN, NAN, NAN)
+            (NAN, NAN, NAN, NAN)  # a quantity not available is nan in a valid report
         wh.counter += 1
-        status = 0 if r.valid else _STATUS_OF[r.reason]  # int(r.status), without its lookups
+        p = r.quantities.pressure
+        # int(r.status), without its lookups
+        status = (0 if p is Reason.OK else _STATUS_OF[p]) if r.valid else _STATUS_OF[r.reason]
         arb, data = self.codec.encode_estimate(wh.cfg.location, *vals, status,
                                                r.quality, wh.counter, **self._out_kw)
         self.stats.estimates_sent += 1
@@ -211,6 +247,8 @@ class Publisher:
         # SPN 1698: 1 leak detected while a warning is on, 2 error while diverged
         if not r.valid:
             status = 2 if r.reason is Reason.DIVERGED else 3
+        elif r.quantities.pressure is not Reason.OK:
+            status = 2 if r.status == 2 else 3
         else:
             status = 1 if r.warning >= UNDER else 0
         arb, data = self.codec.encode_tire1(

@@ -6,6 +6,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from tirevs.datatypes import Estimate
 
@@ -33,18 +34,51 @@ class Reason(enum.StrEnum):
     GEAR_STALE = "gear ratio stale"
     DIVERGED = "diverged (reset)"
     CALIBRATING = "calibrating"
+    # per quantity (tirevs.engine.plausibility): one of a wheel's four quantities is not
+    # published while the others may be
+    OUT_OF_BOUNDS = "out of physical bounds"
+    TOO_FAST = "changing faster than physics allows"
+    INCONSISTENT = "inconsistent with the thermal model"
+    UNCERTAIN = "uncertain"
+    NOT_OBSERVABLE = "not observable"
 
     @property
     def status(self) -> Status:
         """The status an estimate not valid for this reason goes out with (an estimate the
         estimator itself marks invalid while its inputs are fresh is stale)."""
-        if self is Reason.DIVERGED:
+        if self in _ERRORS:
             return Status.DIVERGED
-        if self is Reason.WAITING:
+        if self in _NOT_AVAILABLE:
             return Status.NOT_AVAILABLE
         if self is Reason.CALIBRATING:
             return Status.CALIBRATING
         return Status.STALE
+
+
+#: reasons whose estimate is an error on the wire (TIREVS_EST status 2): diverged, or a
+#: number no tire can have
+_ERRORS = frozenset({Reason.DIVERGED, Reason.OUT_OF_BOUNDS, Reason.TOO_FAST,
+                     Reason.INCONSISTENT})
+#: reasons whose estimate is "not available" on the wire (status 3)
+_NOT_AVAILABLE = frozenset({Reason.WAITING, Reason.UNCERTAIN, Reason.NOT_OBSERVABLE})
+
+
+class Quantities(NamedTuple):
+    """The reason of each quantity: ``Reason.OK`` where it is available."""
+
+    pressure: Reason
+    temperature: Reason
+    radius: Reason
+    crr: Reason
+
+    @classmethod
+    def all(cls, reason: Reason) -> Quantities:
+        return cls(reason, reason, reason, reason)
+
+
+ALL_OK = Quantities.all(Reason.OK)
+#: the quantities' names, in :class:`Quantities` order (CSV columns, summaries)
+NAMES = Quantities._fields
 
 
 @dataclass(frozen=True, slots=True)
@@ -70,11 +104,18 @@ class WheelReport:
     warning: int
     loss_fraction: float
     quality: int
+    #: each quantity's reason (tirevs.engine.plausibility); ``estimate`` holds nan for a
+    #: quantity not available
+    quantities: Quantities = ALL_OK
 
     @property
     def status(self) -> Status:
-        """The TIREVS_EST status of this view."""
-        return Status.OK if self.valid else self.reason.status
+        """The TIREVS_EST status of this view: the wheel's, and while it is valid its
+        pressure's (the frame's primary quantity)."""
+        if not self.valid:
+            return self.reason.status
+        p = self.quantities.pressure
+        return Status.OK if p is Reason.OK else p.status
 
 
 def quality_from_sd(sd_bar: float) -> int:

@@ -19,6 +19,7 @@ from tirevs.datatypes import NAN, Sample
 from tirevs.engine import kernel
 from tirevs.engine.admission import Admission
 from tirevs.engine.checkpoint import WheelCheckpoint
+from tirevs.engine.plausibility import Plausibility
 from tirevs.engine.report import Reason
 from tirevs.engine.stats import EngineStats
 from tirevs.engine.warning import UnderInflationMonitor
@@ -38,7 +39,8 @@ class Wheel:
     """Configuration, estimator, warning monitor and publication state of one wheel."""
 
     __slots__ = ("cfg", "est", "monitor", "route", "speed_pgn", "started", "counter",
-                 "diverged_at", "next_tire", "published_valid", "resume", "index")
+                 "diverged_at", "next_tire", "published_valid", "resume", "index", "checks",
+                 "prm")
 
     def __init__(self, index: int, cfg: WheelConfig, est: Estimator,
                  monitor: UnderInflationMonitor, route: np.void) -> None:
@@ -54,6 +56,11 @@ class Wheel:
         self.next_tire = -math.inf
         self.published_valid = False
         self.resume: WheelCheckpoint | None = None
+        self.prm = est.params.to_array()
+        #: which of its quantities may be published (tirevs.engine.plausibility)
+        self.checks = Plausibility(self.prm, est.t_ambient_degc,
+                                   open_loop_temperature=est.name == "freeroll",
+                                   observes_crr=est.name != "freeroll")
 
     @property
     def omega(self) -> float:
@@ -164,6 +171,7 @@ class WheelSet:
             wh.est.reset(InitialGuess(v, wh.omega,
                                       self.config.estimator.ambient_temperature_degc,
                                       wh.monitor.reference_kpa / 100.0))
+        wh.checks.start(t_s, float(wh.est.state[2]))
         wh.est.update(Sample(t_s, v, wh.omega, u))
         wh.started = True
         self.bank.active[wh.index] = True

@@ -10,6 +10,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from tirevs.engine.engine import WheelReport
+from tirevs.engine.report import ALL_OK, NAMES, Quantities
 from tirevs.engine.warning import level_name
 
 __all__ = ["CSV_COLUMNS", "csv_header", "csv_row", "output_paths"]
@@ -18,10 +19,12 @@ __all__ = ["CSV_COLUMNS", "csv_header", "csv_row", "output_paths"]
 #: (SPN 929), the quantities under the names of the simulator's truth CSV
 #: (:data:`tirevs.sim.truth.TRUTH_COLUMNS`, which joins on ``tire_location, timestamp``),
 #: ``warning`` the level's name (:func:`~tirevs.engine.warning.level_name`) and
-#: ``warning_code`` its TIRE1 code (SPN 2587)
+#: ``warning_code`` its TIRE1 code (SPN 2587); at the end, each quantity's availability (1:
+#: its column holds the published number) and reason (tirevs.engine.plausibility)
 CSV_COLUMNS = ("timestamp", "wheel", "tire_location", "valid", "reason", "pressure_kpa",
                "temperature_degc", "radius_m", "crr", "warning", "warning_code",
-               "loss_fraction", "quality", "v_mps", "omega_radps")
+               "loss_fraction", "quality", "v_mps", "omega_radps",
+               *(f"{q}_available" for q in NAMES), *(f"{q}_reason" for q in NAMES))
 #: what ``<stem>`` leaves out of a log's name
 _FORMAT_SUFFIXES = (".log", ".asc", ".blf", ".trc", ".csv", ".mf4", ".txt", ".candump")
 
@@ -70,7 +73,7 @@ def csv_row(r: WheelReport) -> str:
         return (f"{r.t_s:.6f},{name},{r.location},1,{_csv_text(r.reason)},"
                 f"{e.pressure_pa / 1000.0:.3f},{e.temperature_degc:.3f},{e.radius_m:.6f},"
                 f"{e.crr:.7f},{level_name(r.warning)},{r.warning},{r.loss_fraction:.5f},"
-                f"{r.quality},{e.v_mps:.4f},{e.omega_radps:.4f}\n")
+                f"{r.quality},{e.v_mps:.4f},{e.omega_radps:.4f},{_quantities(r.quantities)}\n")
     if r.valid:
         vals = (_fmt(e.pressure_pa / 1000.0, ".3f"), _fmt(e.temperature_degc, ".3f"),
                 _fmt(e.radius_m, ".6f"), _fmt(e.crr, ".7f"), _fmt(r.loss_fraction, ".5f"),
@@ -79,7 +82,20 @@ def csv_row(r: WheelReport) -> str:
         vals = ("",) * 7
     return (f"{r.t_s:.6f},{name},{r.location},{1 if r.valid else 0},{_csv_text(r.reason)},"
             f"{vals[0]},{vals[1]},{vals[2]},{vals[3]},{level_name(r.warning)},{r.warning},"
-            f"{vals[4]},{r.quality},{vals[5]},{vals[6]}\n")
+            f"{vals[4]},{r.quality},{vals[5]},{vals[6]},"
+            f"{_quantities(r.quantities if r.valid else Quantities.all(r.reason))}\n")
+
+
+#: the availability columns of the common case, every quantity published
+_ALL_OK_TEXT = "1,1,1,1,ok,ok,ok,ok"
+
+
+def _quantities(q: Quantities) -> str:
+    """The availability and reason columns of a row."""
+    if q is ALL_OK:
+        return _ALL_OK_TEXT
+    flags = ",".join("1" if r == "ok" else "0" for r in q)
+    return flags + "," + ",".join(_csv_text(r) for r in q)
 
 
 def _csv_text(s: str) -> str:
