@@ -19,6 +19,7 @@ import cantools
 import pytest
 
 from tirevs.config import load_service_config
+from tirevs.engine.report import NAMES
 from tirevs.errors import LogFormatError, TirevsError
 from tirevs.logs import read_frames
 from tirevs.replay import (
@@ -70,13 +71,18 @@ def test_steady_drive_estimates(steady):
     valid = [r for r in rows if r["valid"] == "1"]
     assert len(valid) > 0.95 * len(rows)
     t0 = float(rows[0]["timestamp"])
+    # pressure and radius, which the wheel speed carries, are available in every valid row
+    assert all(r["pressure_available"] == r["radius_available"] == "1" for r in valid)
+    ranges = {"pressure_kpa": (800.0, 850.0), "temperature_degc": (15.0, 40.0),
+              "radius_m": (0.48, 0.50), "crr": (0.004, 0.008)}
     for r in valid:
         # the paper's 8.2 bar tire, warming slowly: 8.2-8.4 bar, with the estimator's
-        # start-up transient of a few kPa
-        assert 800.0 < float(r["pressure_kpa"]) < 850.0
-        assert 15.0 < float(r["temperature_degc"]) < 40.0
-        assert 0.48 < float(r["radius_m"]) < 0.50
-        assert 0.004 < float(r["crr"]) < 0.008
+        # start-up transient of a few kPa; a quantity not available has an empty column
+        for (key, (lo, hi)), q in zip(ranges.items(), NAMES, strict=True):
+            if r[f"{q}_available"] == "1":
+                assert lo < float(r[key]) < hi
+            else:
+                assert r[key] == "" and r[f"{q}_reason"] != "ok"
         assert (r["warning"], r["warning_code"], r["reason"]) == ("no warning", "2", "ok")
     late = [r for r in valid if float(r["timestamp"]) - t0 > 5.0]
     err = [float(r["pressure_kpa"]) - float(truth_at(float(r["timestamp"]))["pressure_kpa"])

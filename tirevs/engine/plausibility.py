@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+
 import numpy as np
 
 from tirevs import model
@@ -100,15 +101,23 @@ class Plausibility:
         self.observes_crr = observes_crr
         self.twin = math.nan  # the thermal model's temperature since the start [degC]
         self.t_twin = math.nan
+        self.start_sd = 0.0  # what the twin's start did not know [degC]
         self.history: deque[tuple[float, float, float]] = deque()  # (t, T, P kPa)
         self.fast_since = math.nan  # the pressure's fast run: its start, its sign
         self.fast_sign = 0.0
         self.last = ALL_OK
 
-    def start(self, t_s: float, temperature_degc: float) -> None:
-        """The estimator (re)starts at ``temperature_degc``: the twin starts there."""
+    def start(self, t_s: float, temperature_degc: float, v_mps: float, known: bool) -> None:
+        """The estimator (re)starts at ``temperature_degc``: the twin starts there. Not
+        ``known`` (the ambient assumed, no checkpoint), a tire rolling at ``v_mps`` may be
+        anywhere between the ambient and its stationary temperature (11): half that span
+        is the start's standard deviation, which the thermal model forgets with its time
+        constant (10). A truck starting from rest has its tires at the ambient."""
         self.twin = float(temperature_degc)
         self.t_twin = t_s
+        span = model.stationary_temperature(v_mps, self.t_amb, self.prm) - self.t_amb \
+            if not known and not math.isnan(v_mps) else 0.0
+        self.start_sd = 0.5 * abs(span)
         self.history.clear()
         self.fast_since = math.nan
         self.fast_sign = 0.0
@@ -129,7 +138,7 @@ class Plausibility:
             pressure = Reason.TOO_FAST
         radius = _bounded(e.radius_m, R_BOUNDS_M, sd[2], R_SD_MAX_REL * e.radius_m)
         temperature = self._temperature(now, e, sd[1], update)
-        if not self.observes_crr or not e.crr == e.crr:
+        if not self.observes_crr or math.isnan(e.crr):
             crr = Reason.NOT_OBSERVABLE
         elif temperature is not Reason.OK:
             # C_rr is eq. (5) of the temperature: until the temperature has settled (and
@@ -149,10 +158,11 @@ class Plausibility:
         interval), and the history of the last ``T_RATE_WINDOW_S``."""
         dt = now - self.t_twin
         v = e.v_mps
-        if dt > 0.0 and v == v and self.twin == self.twin:
+        if dt > 0.0 and not math.isnan(v) and not math.isnan(self.twin):
             t_sc = model.stationary_temperature(v, self.t_amb, self.prm)
-            self.twin = t_sc + (self.twin - t_sc) * math.exp(
-                -dt / model.time_constant(v, self.prm))
+            decay = math.exp(-dt / model.time_constant(v, self.prm))
+            self.twin = t_sc + (self.twin - t_sc) * decay
+            self.start_sd *= decay
             self.t_twin = now
         elif not dt >= 0.0:
             self.t_twin = now  # the clock went back: start the interval again
@@ -172,7 +182,7 @@ class Plausibility:
 
     def _pressure_rate(self, now: float, p_kpa: float) -> Reason:
         old = self._back(now, P_RATE_WINDOW_S)
-        if old is None or not old[2] == old[2]:
+        if old is None or math.isnan(old[2]):
             return Reason.OK
         rate = (p_kpa - old[2]) / (now - old[0])
         if abs(rate) <= LEAK_RATE_MAX_KPA_S:
@@ -190,23 +200,23 @@ class Plausibility:
         temp = e.temperature_degc
         if not (self.t_amb - T_BELOW_AMBIENT_DEGC <= temp <= T_MAX_DEGC):
             return Reason.OUT_OF_BOUNDS
-        twin_sd = THERMAL_REL_SD * abs(self.twin - self.t_amb) if self.twin == self.twin \
-            else math.inf
+        twin_sd = math.hypot(THERMAL_REL_SD * (self.twin - self.t_amb), self.start_sd) \
+            if not math.isnan(self.twin) else math.inf
         if self.open_loop:
-            sd_t = THERMAL_REL_SD * abs(temp - self.t_amb)
+            sd_t = math.hypot(THERMAL_REL_SD * (temp - self.t_amb), self.start_sd)
         limit = T_SD_MAX_REL * max(abs(temp), T_SD_FLOOR_DEGC)
-        if not sd_t <= limit and sd_t == sd_t:
+        if sd_t > limit:  # (an unknown, nan, standard deviation is not held against it)
             return Reason.UNCERTAIN
         if update:
             old = self._back(now, T_RATE_WINDOW_S)
-            if old is not None and old[1] == old[1] and self._too_fast(now, e, old):
+            if old is not None and not math.isnan(old[1]) and self._too_fast(now, e, old):
                 return Reason.TOO_FAST
         elif self.last.temperature is Reason.TOO_FAST:
             return Reason.TOO_FAST
         # the torque channel's temperature against the thermal model's: apart by more than
         # three of their joint standard deviations, the torque balance does not close with
         # the configured truck
-        joint = math.sqrt((sd_t if sd_t == sd_t else 0.0) ** 2 + twin_sd ** 2
+        joint = math.sqrt((0.0 if math.isnan(sd_t) else sd_t) ** 2 + twin_sd ** 2
                           + T_TWIN_FLOOR_DEGC ** 2)
         if not self.open_loop and abs(temp - self.twin) > 3.0 * joint:
             return Reason.INCONSISTENT
@@ -244,7 +254,7 @@ def standard_deviations(est, e: Estimate, prm: np.ndarray) -> tuple[float, float
     cov = getattr(est, "covariance", None)
     sd_c = math.nan
     p_bar = e.pressure_pa / 1e5
-    if cov is not None and e.crr == e.crr and p_bar > 0.0:
+    if cov is not None and not math.isnan(e.crr) and p_bar > 0.0:
         ratio = p_bar / prm[I_PNOM]
         d_t = ratio ** prm[I_ALPHA] * prm[I_BT]
         d_p = prm[I_ALPHA] / p_bar * e.crr
