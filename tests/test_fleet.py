@@ -21,6 +21,7 @@ import pyarrow.compute as pc
 
 from tirevs.cli import main
 from tirevs.config import load_service_config
+from tirevs.engine.report import NAMES
 from tirevs.errors import ConfigError, TirevsError
 from tirevs.fleet import LogTask, load_fleet, run_fleet, run_task
 from tirevs.fleet.cluster import connect
@@ -114,7 +115,9 @@ def _csv_rows(path: Path) -> list[tuple]:
                          num(r["temperature_degc"]), num(r["radius_m"]), num(r["crr"]),
                          r["warning"], int(r["warning_code"]), num(r["loss_fraction"]),
                          int(r["quality"]),
-                         num(r["v_mps"]), num(r["omega_radps"])))
+                         num(r["v_mps"]), num(r["omega_radps"]),
+                         *(int(r[f"{q}_available"]) for q in NAMES),
+                         *(r[f"{q}_reason"] for q in NAMES)))
     return rows
 
 

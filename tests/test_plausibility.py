@@ -26,6 +26,7 @@ from tirevs.engine.plausibility import (
     P_BOUNDS_KPA,
     P_RATE_WINDOW_S,
     R_BOUNDS_M,
+    R_REL_BOUNDS,
     STEP_FALL_S,
     STEP_RISE_S,
     T_BELOW_AMBIENT_DEGC,
@@ -35,6 +36,7 @@ from tirevs.engine.plausibility import (
 from tirevs.engine.report import NAMES, Reason, Status
 from tirevs.logs import read_frames
 from tirevs.model import ModelParams
+from tirevs.model.params import I_RL
 from tirevs.replay import replay
 from tirevs.sim import load_scenario, run_simulation
 
@@ -83,6 +85,9 @@ def test_temperature_out_of_bounds_leaves_pressure_and_radius_available():
 def test_other_bounds_and_uncertainty():
     assert _checks().check(1, _est(1, p_kpa=1300.0), SD_OK).pressure is Reason.OUT_OF_BOUNDS
     assert _checks().check(1, _est(1, radius=0.75), SD_OK).radius is Reason.OUT_OF_BOUNDS
+    r_l = PRM[I_RL]  # and against the configured loaded radius, eq. (12)
+    assert _checks().check(1, _est(1, radius=1.12 * r_l), SD_OK).radius is Reason.OUT_OF_BOUNDS
+    assert _checks().check(1, _est(1, radius=1.05 * r_l), SD_OK).radius is Reason.OK
     assert _checks().check(1, _est(1, crr=0.03), SD_OK).crr is Reason.OUT_OF_BOUNDS
     q = _checks().check(1, _est(1), (60.0, 0.1, 1e-5, 1e-6))
     assert q.pressure is Reason.UNCERTAIN and q.temperature is Reason.OK
@@ -156,8 +161,10 @@ def _rows(path):
         return list(csv.DictReader(f))
 
 
-def _assert_no_number_out_of_bounds(rows, t_amb=AMB):
-    bounds = (P_BOUNDS_KPA, (t_amb - T_BELOW_AMBIENT_DEGC, T_MAX_DEGC), R_BOUNDS_M, CRR_BOUNDS)
+def _assert_no_number_out_of_bounds(rows, t_amb=AMB, r_l=None):
+    r_bounds = R_BOUNDS_M if r_l is None else (max(R_BOUNDS_M[0], R_REL_BOUNDS[0] * r_l),
+                                                min(R_BOUNDS_M[1], R_REL_BOUNDS[1] * r_l))
+    bounds = (P_BOUNDS_KPA, (t_amb - T_BELOW_AMBIENT_DEGC, T_MAX_DEGC), r_bounds, CRR_BOUNDS)
     for r in rows:
         for q, col, (lo, hi) in zip(NAMES, COLUMNS, bounds, strict=True):
             if r[f"{q}_available"] == "1":
@@ -186,7 +193,8 @@ def test_an_unrealistic_configuration_publishes_no_number_out_of_bounds(realdriv
     tmp, log = realdrive
     [s] = replay(load_service_config(UNREALISTIC), [log], out_dir=tmp / "out", jobs=1)
     rows = _rows(s.csv_path)
-    _assert_no_number_out_of_bounds(rows)
+    _assert_no_number_out_of_bounds(rows, r_l=load_service_config(UNREALISTIC).truck_params()
+                                    .loaded_radius_m)
     valid = [r for r in rows if r["valid"] == "1"]
     reasons = {r["temperature_reason"] for r in valid}
     # the estimator does leave the bounds on this drive: the checks had work to do

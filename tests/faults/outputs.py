@@ -126,12 +126,14 @@ class OutputChecker:
     @staticmethod
     def _contradictions(name: str, kinds: dict[str, str], values: dict[str, float]) -> str:
         if name == "TIREVS_EST":
+            # the status is the pressure's; each other quantity is available on its own
+            # (docs/architecture.md "Honest outputs")
             ok = values["EstimatorStatus"] == EST_OK
-            present = [kinds[k] == VALUE for k in EST_VALUES]
-            if ok and not all(present):
-                return "TIREVS_EST: status ok without all of its estimates"
-            if not ok and any(present):
-                return "TIREVS_EST: an estimate with a status other than ok"
+            pressure = kinds["TirePressure"] == VALUE
+            if ok and not pressure:
+                return "TIREVS_EST: status ok without its pressure"
+            if not ok and pressure:
+                return "TIREVS_EST: a pressure with a status other than ok"
         elif name == "TIRE1":
             has_pressure = kinds["TirePressure"] == VALUE
             level_na = kinds["TirePressureThresholdDetection"] == NA

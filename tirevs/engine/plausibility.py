@@ -30,6 +30,10 @@ P_BOUNDS_KPA = (50.0, 1200.0)
 #: the published effective radius's range [m]: every truck tire from 17.5" to 24.5" rolls
 #: with 0.36-0.58 m; the TIREVS_EST field covers 0.3-0.7015 m
 R_BOUNDS_M = (0.3, 0.7)
+#: and relative to the configured loaded radius R_l: eq. (12) with the largest a_R of our
+#: trucks (the paper's 0.3) moves it -15 % for a tire at half its pressure and +10 % for
+#: one a third over it; beyond, the configuration does not describe this tire
+R_REL_BOUNDS = (0.85, 1.10)
 #: the published C_rr's range: truck tires measure 4-8 kg/t under ISO 28580 (the EU tyre
 #: label's classes for C3 tires, regulation (EU) 2020/740), halved and doubled for wear,
 #: road surface and load
@@ -99,6 +103,9 @@ class Plausibility:
         self.t_amb = float(t_ambient_degc)
         self.open_loop = open_loop_temperature
         self.observes_crr = observes_crr
+        r_l = float(prm[I_RL])
+        self.r_bounds = (max(R_BOUNDS_M[0], R_REL_BOUNDS[0] * r_l),
+                         min(R_BOUNDS_M[1], R_REL_BOUNDS[1] * r_l))
         self.twin = math.nan  # the thermal model's temperature since the start [degC]
         self.t_twin = math.nan
         self.start_sd = 0.0  # what the twin's start did not know [degC]
@@ -136,7 +143,7 @@ class Plausibility:
             pressure = self._pressure_rate(now, p_kpa)
         elif pressure is Reason.OK and self.last.pressure is Reason.TOO_FAST:
             pressure = Reason.TOO_FAST
-        radius = _bounded(e.radius_m, R_BOUNDS_M, sd[2], R_SD_MAX_REL * e.radius_m)
+        radius = _bounded(e.radius_m, self.r_bounds, sd[2], R_SD_MAX_REL * e.radius_m)
         temperature = self._temperature(now, e, sd[1], update)
         if not self.observes_crr or math.isnan(e.crr):
             crr = Reason.NOT_OBSERVABLE

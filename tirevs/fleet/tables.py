@@ -21,6 +21,7 @@ import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
+from tirevs.engine.report import NAMES
 from tirevs.engine.warning import NO_WARNING, NOT_AVAILABLE, level_name
 from tirevs.replay.outputs import CSV_COLUMNS
 from tirevs.replay.summary import ReplaySummary
@@ -35,7 +36,10 @@ ESTIMATES = pa.schema([
     ("pressure_kpa", pa.float64()), ("temperature_degc", pa.float64()),
     ("radius_m", pa.float64()), ("crr", pa.float64()), ("warning", pa.string()),
     ("warning_code", pa.int8()), ("loss_fraction", pa.float64()), ("quality", pa.int8()),
-    ("v_mps", pa.float64()), ("omega_radps", pa.float64())])
+    ("v_mps", pa.float64()), ("omega_radps", pa.float64()),
+    # each quantity's availability (0/1) and reason (tirevs.engine.plausibility)
+    *((f"{q}_available", pa.int8()) for q in NAMES),
+    *((f"{q}_reason", pa.string()) for q in NAMES)])
 assert tuple(ESTIMATES.names[1:]) == CSV_COLUMNS
 
 WARNINGS = pa.schema([("log_key", pa.string()), ("log", pa.string()),
