@@ -199,8 +199,10 @@ def test_an_unrealistic_configuration_publishes_no_number_out_of_bounds(realdriv
     reasons = {r["temperature_reason"] for r in valid}
     # the estimator does leave the bounds on this drive: the checks had work to do
     assert Reason.OUT_OF_BOUNDS.value in reasons
+    # pressure and radius are published without the temperature (none is available here)
     share = {q: sum(r[f"{q}_available"] == "1" for r in rows) / len(rows) for q in NAMES}
-    assert share["radius"] > 0.6 and share["pressure"] > 0.3
+    assert share["temperature"] == 0.0
+    assert share["radius"] > 0.3 and share["pressure"] > 0.3
     # the wire: TIREVS_EST carries the not-available value of every quantity not available
     db = cantools.database.load_file(str(ROOT / "dbc" / "tirevs-outputs.dbc"),
                                      frame_id_mask=0x03FFFF00)

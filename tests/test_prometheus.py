@@ -123,13 +123,17 @@ def test_the_metrics_file_carries_the_running_daemons_values(tmp_path, channel, 
         assert metrics["tirevs_tire_estimate_valid"][key] == 1
         assert metrics["tirevs_tire_pressure_pascals"][key] == pytest.approx(e.pressure_pa,
                                                                              rel=1e-12)
-        assert metrics["tirevs_tire_temperature_celsius"][key] == e.temperature_degc
-        assert metrics["tirevs_tire_rolling_radius_meters"][key] == e.radius_m
-        assert metrics["tirevs_tire_rolling_resistance_ratio"][key] == e.crr
+        # a quantity not available is NaN in the report and in the metric
+        for metric, x in (("tirevs_tire_temperature_celsius", e.temperature_degc),
+                          ("tirevs_tire_rolling_radius_meters", e.radius_m),
+                          ("tirevs_tire_rolling_resistance_ratio", e.crr)):
+            got = metrics[metric][key]
+            assert got == x or (math.isnan(got) and math.isnan(x)), metric
         assert metrics["tirevs_tire_warning_level"][key] == 0  # no warning
         # the paper's truck at 50 km/h: its nominal 7.5 bar, 0.48 m, a crr of some 0.006
+        assert r.quantities.pressure == r.quantities.radius == "ok"
         assert 6.0e5 < e.pressure_pa < 9.0e5 and 0.45 < e.radius_m < 0.51
-        assert 0.001 < e.crr < 0.02
+        assert r.quantities.crr != "ok" or 0.001 < e.crr < 0.02
 
 
 def test_the_metrics_endpoint_serves_the_same_families(tmp_path, channel, truck):

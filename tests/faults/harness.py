@@ -382,7 +382,7 @@ class FaultRun:
         if reports:
             self._report_mono.append((reports[0].t_s, time.monotonic()))
         for r in reports:
-            e = r.estimate
+            e = r.raw  # the estimator's own, every quantity (published: r.estimate)
             self.reports.append((r.t_s, r.location, r.valid, r.reason,
                                  (e.v_mps, e.omega_radps, e.temperature_degc, e.pressure_pa,
                                   e.radius_m, e.crr)))

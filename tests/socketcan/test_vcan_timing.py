@@ -35,8 +35,10 @@ def test_a_late_wheel_speed_frame_barely_moves_the_pressure(drive):
                     for k, f in enumerate(frames)), key=lambda f: f.t)
     base = vcanlib.trajectory(config, frames)
     test = vcanlib.trajectory(config, moved)
-    worst = max(float(np.max(np.abs(test.values[loc][:, 0]
-                                    - np.interp(test.t, base.t, base.values[loc][:, 0]))))
-                for loc in base.values)
+    # (where the pressure is published in both: nan while it is not available)
+    diffs = [np.abs(test.values[loc][:, 0] - np.interp(test.t, base.t, base.values[loc][:, 0]))
+             for loc in base.values]
+    assert all(np.isfinite(d).mean() > 0.9 for d in diffs)
+    worst = max(float(np.nanmax(d)) for d in diffs)
     # a sample 2.6 ms late in a steady drive: less than 10 TIREVS_EST steps (0.5 kPa)
     assert worst < 0.5, f"pressure moved by {worst:.1f} kPa ({worst / 8.2:.2f} %)"

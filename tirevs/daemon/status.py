@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Mapping
 from typing import Any
 
 from tirevs.daemon.tuning import DAEMON_LOGGER
 from tirevs.engine.engine import WheelReport
+from tirevs.engine.report import NAMES
 from tirevs.engine.warning import EXTREME_UNDER, UNDER, level_name
 
 __all__ = ["health_line", "log_wheel_warning", "wheel_health"]
@@ -18,19 +20,26 @@ log = logging.getLogger(DAEMON_LOGGER)
 def wheel_health(report: WheelReport) -> dict[str, Any]:
     """One wheel of :meth:`Service.health`: its validity, warning and estimate (pressure
     [kPa], temperature [degC], effective rolling radius [m], rolling resistance coefficient
-    and pressure loss below the reference [-]; None while not valid, and the rolling
-    resistance None where it is not observable: a free-rolling wheel)."""
+    and pressure loss below the reference [-]; None while not valid or while that quantity
+    is not available, with its reason in ``reasons``: tirevs.engine.plausibility)."""
     e = report.estimate
     valid = report.valid
     return {"name": report.name, "location": report.location, "valid": valid,
             "reason": report.reason, "warning": report.warning,
             "warning_name": level_name(report.warning),
-            "pressure_kpa": e.pressure_pa / 1000.0 if valid else None,
-            "temperature_degc": e.temperature_degc if valid else None,
-            "radius_m": e.radius_m if valid else None,
-            "rolling_resistance": e.crr if valid and e.crr == e.crr else None,  # nan: n/a
+            "pressure_kpa": _known(e.pressure_pa / 1000.0, valid),
+            "temperature_degc": _known(e.temperature_degc, valid),
+            "radius_m": _known(e.radius_m, valid),
+            "rolling_resistance": _known(e.crr, valid),  # nan: not available
             "loss_fraction": report.loss_fraction if valid else None,
-            "quality": report.quality}
+            "quality": report.quality,
+            "reasons": dict(zip(NAMES, (str(q) for q in report.quantities), strict=True))
+            if valid else {q: str(report.reason) for q in NAMES}}
+
+
+def _known(x: float, valid: bool) -> float | None:
+    """``x`` while the report is valid and ``x`` is a number (available), else None."""
+    return x if valid and not math.isnan(x) else None
 
 
 def health_line(h: Mapping[str, Any]) -> str:

@@ -161,7 +161,7 @@ class Publisher:
         (and the plausibility checks advance: the publishing path). Returns the report and
         whether the warning level changed."""
         reason = self.wheels.reason(wh, now_s)
-        e = wh.est.estimate()
+        e = raw = wh.est.estimate()
         valid = reason is Reason.OK and e.valid
         changed = False
         if valid:
@@ -185,7 +185,8 @@ class Publisher:
             quality = 7
         level = wh.monitor.level if valid and q.pressure is Reason.OK else NOT_AVAILABLE
         return WheelReport(now_s, wh.cfg.name, wh.cfg.location, e, valid, reason, level,
-                           wh.monitor.loss_fraction, quality, q), changed
+                           wh.monitor.loss_fraction, quality, q,
+                           None if e is raw else raw), changed
 
     def _due(self, now_s: float) -> list[OutFrame]:
         frames: list[OutFrame] = []

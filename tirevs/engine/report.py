@@ -107,6 +107,14 @@ class WheelReport:
     #: each quantity's reason (tirevs.engine.plausibility); ``estimate`` holds nan for a
     #: quantity not available
     quantities: Quantities = ALL_OK
+    #: the estimator's own estimate, every quantity (diagnostics, never published); None:
+    #: the same as ``estimate``
+    unchecked: Estimate | None = None
+
+    @property
+    def raw(self) -> Estimate:
+        """The estimator's own estimate, every quantity (never published)."""
+        return self.estimate if self.unchecked is None else self.unchecked
 
     @property
     def status(self) -> Status:

@@ -19,8 +19,15 @@ from typing import ClassVar
 import numpy as np
 
 from tirevs.config import ServiceConfig
-from tirevs.engine.engine import GAP_RESEED_S, POLL_CLOCK_BACK_S, Engine, OutFrame, WheelReport
+from tirevs.engine.engine import (
+    GAP_RESEED_S,
+    POLL_CLOCK_BACK_S,
+    Engine,
+    OutFrame,
+    WheelReport,
+)
 from tirevs.engine.kernel import IDLE
+from tirevs.engine.report import NAMES, Reason
 from tirevs.j1939.ids import INPUT_NAMES, INPUT_PGNS, PGN_EEC1, PGN_ETC2, PGN_ID_MASK
 from tirevs.logs import FrameBatch, LogReader, open_log
 from tirevs.logs.candump import format_candump_line
@@ -126,6 +133,7 @@ class LogReplay:
         self.series = EstimateSeries() if job.plot_path is not None else None
         self.sent: Counter[str] = Counter()
         self.rows = 0
+        self.available = [0] * len(NAMES)  # rows with each quantity available
         self.first_t = self.last_t = math.nan
         self.channel = "can0"
         # the engine's bus clock after the last input frame (none yet), when the daemon's
@@ -284,8 +292,13 @@ class LogReplay:
             if t_rep != out[0].t_s:
                 reps = self.engine.report(out[0].t_s)
             write_csv = self._write_csv
+            available = self.available
             for r in reps:
                 write_csv(csv_row(r))
+                if r.valid:
+                    for i, reason in enumerate(r.quantities):
+                        if reason is Reason.OK:
+                            available[i] += 1
             self.rows += len(reps)
             if self.series is not None:
                 for r in reps:
@@ -364,7 +377,8 @@ class LogReplay:
             warning_events=tuple(self.warning_events), resets=stats["resets"],
             out_of_order=stats["out_of_order"], rate_limited=stats.get("rate_limited", 0),
             has_inputs=any(p.used and p.frames for p in inputs), warnings=tuple(warnings),
-            elapsed_s=elapsed, read_to_end=not reader.stopped_early)
+            elapsed_s=elapsed, read_to_end=not reader.stopped_early,
+            available_rows=dict(zip(NAMES, self.available, strict=True)))
 
 
 def _unopened(text: str) -> object:

@@ -70,6 +70,8 @@ class ReplaySummary:
     elapsed_s: float
     #: False if reading stopped before the end of the file (a cut or corrupt compression)
     read_to_end: bool = True
+    #: per quantity (tirevs.engine.report.NAMES): the estimate rows in which it is available
+    available_rows: dict[str, int] = dataclasses.field(default_factory=dict)
 
     @property
     def span_s(self) -> float:
@@ -111,6 +113,10 @@ class ReplaySummary:
                         if self.out_of_order else "")
                      + (f"; {self.rate_limited} frames held back by the rate limit"
                         if self.rate_limited else ""))
+        if self.estimates_written and self.available_rows:
+            share = ", ".join(f"{q} {100.0 * n / self.estimates_written:.1f} %"
+                              for q, n in self.available_rows.items())
+            lines.append(f"  available: {share} of the estimate rows")
         for t, wheel, level in self.warning_events:
             lines.append(f"    +{t - self.first_s:.3f} s {wheel}: {level_name(level)}")
         wrote = [self.csv_path, self.log_path] + ([self.plot_path] if self.plot_path else [])
