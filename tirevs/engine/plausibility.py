@@ -43,10 +43,8 @@ CRR_BOUNDS = (0.002, 0.02)
 #: margin (3 % of an 850 kPa reference): a pressure less certain than that cannot tell a
 #: warning from none
 P_SD_MAX_KPA = 25.0
-#: radius: 0.5 % relative, what a 1 bar error of the pressure moves the paper tire's radius
-#: (a_R 0.3 at 8.2 bar: 0.37 %/bar) with a margin; a wheel-speed reference calibrated to it
-#: is within the 1-3 % a wheel-based CCVS1 is off anyway
-R_SD_MAX_REL = 0.005
+#: radius: the pressure's limit through eq. (12), ``dR/dP = R_l a_R / P_nom`` (the radius
+#: carries no uncertainty of its own in the estimators: it is their pressure's)
 #: temperature: 2.5 % of the temperature in degC (floored at 10 degC): two standard
 #: deviations inside the 5 % issue 12 and the paper's Table III ask of an estimate
 T_SD_MAX_REL = 0.025
@@ -104,6 +102,7 @@ class Plausibility:
         self.open_loop = open_loop_temperature
         self.observes_crr = observes_crr
         r_l = float(prm[I_RL])
+        self.r_sd_max = abs(r_l * prm[I_AR] / prm[I_PNOM]) * P_SD_MAX_KPA / 100.0  # [m]
         self.r_bounds = (max(R_BOUNDS_M[0], R_REL_BOUNDS[0] * r_l),
                          min(R_BOUNDS_M[1], R_REL_BOUNDS[1] * r_l))
         self.twin = math.nan  # the thermal model's temperature since the start [degC]
@@ -143,7 +142,7 @@ class Plausibility:
             pressure = self._pressure_rate(now, p_kpa)
         elif pressure is Reason.OK and self.last.pressure is Reason.TOO_FAST:
             pressure = Reason.TOO_FAST
-        radius = _bounded(e.radius_m, self.r_bounds, sd[2], R_SD_MAX_REL * e.radius_m)
+        radius = _bounded(e.radius_m, self.r_bounds, sd[2], self.r_sd_max)
         temperature = self._temperature(now, e, sd[1], update)
         if not self.observes_crr or math.isnan(e.crr):
             crr = Reason.NOT_OBSERVABLE
