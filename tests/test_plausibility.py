@@ -140,6 +140,16 @@ def _pressures(c, profile, t_end=60.0):
     return out
 
 
+def test_a_tire_gains_no_air_on_the_road():
+    # started at 820 kPa and 20 degC, the twin near 20 degC: the gas law and 10 % explain
+    # up to some 905 kPa, not 1,000 (the recording: 915 -> 1,024 kPa)
+    c = Plausibility(PRM, AMB, open_loop_temperature=False, observes_crr=True)
+    c.start(0.0, 20.0, 0.0, known=True, pressure_kpa=820.0)
+    assert c.check(0.1, _est(0.1, p_kpa=890.0), SD_OK).pressure is Reason.OK
+    c.start(0.0, 20.0, 0.0, known=True, pressure_kpa=820.0)
+    assert c.check(0.1, _est(0.1, p_kpa=1000.0), SD_OK).pressure is Reason.OUT_OF_BOUNDS
+
+
 def test_a_step_is_available_a_sustained_drift_is_not():
     # the paper's 20 % drop over 10 s, then a plateau: a step, available throughout
     step = _pressures(_checks(), lambda t: 820.0 - 164.0 * min(max(t - 20.0, 0.0) / 10.0, 1.0))

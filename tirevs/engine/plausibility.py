@@ -73,6 +73,11 @@ T_RATE_WINDOW_S = 10.0
 #: takes 10 s) or STEP_RISE_S rising (a tire gains no air on the road: a rise is the
 #: estimator converging). Sustained longer it is neither: not available until it stops.
 LEAK_RATE_MAX_KPA_S = 2.0
+#: a tire gains no air on the road: its pressure stays below the start's (the reference or
+#: the checkpoint's) brought by the ideal-gas law (6) to the thermal twin's temperature plus
+#: three of its standard deviations, with P_OVER_START for a tire inflated above the
+#: configured reference
+P_OVER_START = 0.10
 P_RATE_WINDOW_S = 2.0
 STEP_FALL_S = 15.0
 STEP_RISE_S = 5.0
@@ -108,18 +113,21 @@ class Plausibility:
         self.twin = math.nan  # the thermal model's temperature since the start [degC]
         self.t_twin = math.nan
         self.start_sd = 0.0  # what the twin's start did not know [degC]
+        self.t_start = self.p_start = math.nan  # the start's temperature and pressure
         self.history: deque[tuple[float, float, float]] = deque()  # (t, T, P kPa)
         self.fast_since = math.nan  # the pressure's fast run: its start, its sign
         self.fast_sign = 0.0
         self.last = ALL_OK
 
-    def start(self, t_s: float, temperature_degc: float, v_mps: float, known: bool) -> None:
+    def start(self, t_s: float, temperature_degc: float, v_mps: float, known: bool,
+              pressure_kpa: float = math.nan) -> None:
         """The estimator (re)starts at ``temperature_degc``: the twin starts there. Not
         ``known`` (the ambient assumed, no checkpoint), a tire rolling at ``v_mps`` may be
         anywhere between the ambient and its stationary temperature (11): half that span
         is the start's standard deviation, which the thermal model forgets with its time
         constant (10). A truck starting from rest has its tires at the ambient."""
-        self.twin = float(temperature_degc)
+        self.twin = self.t_start = float(temperature_degc)
+        self.p_start = float(pressure_kpa)
         self.t_twin = t_s
         span = model.stationary_temperature(v_mps, self.t_amb, self.prm) - self.t_amb \
             if not known and not math.isnan(v_mps) else 0.0
@@ -138,6 +146,8 @@ class Plausibility:
             self._advance(now, e)
         p_kpa = e.pressure_pa / 1000.0
         pressure = _bounded(p_kpa, P_BOUNDS_KPA, sd[0], P_SD_MAX_KPA)
+        if pressure is Reason.OK and p_kpa > self._p_max():
+            pressure = Reason.OUT_OF_BOUNDS
         if pressure is Reason.OK and update:
             pressure = self._pressure_rate(now, p_kpa)
         elif pressure is Reason.OK and self.last.pressure is Reason.TOO_FAST:
@@ -158,6 +168,15 @@ class Plausibility:
         if update:
             self.last = out
         return out
+
+    def _p_max(self) -> float:
+        """The highest pressure the start's air explains (inf without a start pressure)."""
+        if math.isnan(self.p_start) or math.isnan(self.twin):
+            return math.inf
+        hot = self.twin + 3.0 * math.hypot(THERMAL_REL_SD * (self.twin - self.t_amb),
+                                           self.start_sd)
+        return self.p_start * (1.0 + P_OVER_START) * (max(hot, self.t_start) + 273.0) / (
+            self.t_start + 273.0)
 
     def _advance(self, now: float, e: Estimate) -> None:
         """The twin to ``now`` at the estimate's speed (eqs. (9)-(11), exact over the

@@ -171,7 +171,9 @@ class WheelSet:
             wh.est.reset(InitialGuess(v, wh.omega,
                                       self.config.estimator.ambient_temperature_degc,
                                       wh.monitor.reference_kpa / 100.0))
-        wh.checks.start(t_s, float(wh.est.state[2]), v, known=ck is not None)
+        x = wh.est.state
+        wh.checks.start(t_s, float(x[2]), v, known=ck is not None,
+                        pressure_kpa=float(x[3]) * 100.0)
         wh.est.update(Sample(t_s, v, wh.omega, u))
         wh.started = True
         self.bank.active[wh.index] = True
