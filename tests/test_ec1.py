@@ -21,6 +21,7 @@ from scenarios import short
 from tirevs.config import CONFIG_DIR, ConfigError, load_service_config
 from tirevs.engine.engine import Engine
 from tirevs.engine.report import Reason
+from tirevs.replay.outputs import CSV_COLUMNS
 from tirevs.replay.session import LogReplay, ReplayJob, ReplayOptions
 from tirevs.resources import DBC_DIR
 from tirevs.sim import load_scenario, run_simulation, simulate
@@ -344,7 +345,13 @@ def test_realdrive_estimates_with_ec1_equal_those_with_the_right_number(realdriv
             fa, fb = ra.split(","), rb.split(",")
             assert float(fa[0]) <= done and fa[1].startswith("drive")
             assert (fa[4], fb[4]) == (str(Reason.WAITING), str(Reason.NO_REFERENCE_TORQUE))
-            assert fa[:4] + fa[5:] == fb[:4] + fb[5:]
+            # the reason columns (the row's and each quantity's) say which wait it is
+            reasons = [k for k, name in enumerate(CSV_COLUMNS) if name.endswith("reason")]
+            for k in reasons:
+                assert (fa[k], fb[k]) in {("", ""), (str(Reason.WAITING),
+                                                    str(Reason.NO_REFERENCE_TORQUE))}
+            assert [x for k, x in enumerate(fa) if k not in reasons] == \
+                [x for k, x in enumerate(fb) if k not in reasons]
             waiting[fb[4]] += 1
     assert waiting[str(Reason.NO_REFERENCE_TORQUE)] > 0
     assert a.out_log_path.read_bytes() == b.out_log_path.read_bytes()
