@@ -8,7 +8,7 @@ Runs in Python once per published report (the estimate rate), never per frame.
 from __future__ import annotations
 
 import math
-from collections import deque
+from bisect import bisect_right
 
 import numpy as np
 
@@ -81,6 +81,8 @@ P_OVER_START = 0.10
 P_RATE_WINDOW_S = 2.0
 STEP_FALL_S = 15.0
 STEP_RISE_S = 5.0
+#: history entries out of the window dropped at once (a list's front is not a deque's)
+HISTORY_SLACK = 256
 
 
 class Plausibility:
@@ -114,7 +116,12 @@ class Plausibility:
         self.t_twin = math.nan
         self.start_sd = 0.0  # what the twin's start did not know [degC]
         self.t_start = self.p_start = math.nan  # the start's temperature and pressure
-        self.history: deque[tuple[float, float, float]] = deque()  # (t, T, P kPa)
+        # the recent published values: time, T, P [kPa] from index ``h0`` on (the
+        # entries before are dropped in bulk, see _advance)
+        self.h_t: list[float] = []
+        self.h_temp: list[float] = []
+        self.h_p: list[float] = []
+        self.h0 = 0
         self.fast_since = math.nan  # the pressure's fast run: its start, its sign
         self.fast_sign = 0.0
         self.last = ALL_OK
@@ -132,7 +139,7 @@ class Plausibility:
         span = model.stationary_temperature(v_mps, self.t_amb, self.prm) - self.t_amb \
             if not known and not math.isnan(v_mps) else 0.0
         self.start_sd = 0.5 * abs(span)
-        self.history.clear()
+        self._clear_history()
         self.fast_since = math.nan
         self.fast_sign = 0.0
 
@@ -191,19 +198,40 @@ class Plausibility:
             self.t_twin = now
         elif not dt >= 0.0:
             self.t_twin = now  # the clock went back: start the interval again
-        h = self.history
-        if h and now < h[-1][0]:
-            h.clear()
-        h.append((now, e.temperature_degc, e.pressure_pa / 1000.0))
-        while len(h) > 2 and now - h[1][0] >= T_RATE_WINDOW_S:
-            h.popleft()
+        h_t = self.h_t
+        if h_t and now < h_t[-1]:
+            self._clear_history()
+        h_t.append(now)
+        self.h_temp.append(e.temperature_degc)
+        self.h_p.append(e.pressure_pa / 1000.0)
+        k = self.h0
+        while len(h_t) - k > 2 and now - h_t[k + 1] >= T_RATE_WINDOW_S:
+            k += 1
+        if k > HISTORY_SLACK:
+            del h_t[:k], self.h_temp[:k], self.h_p[:k]
+            k = 0
+        self.h0 = k
+
+    def _clear_history(self) -> None:
+        self.h_t.clear()
+        self.h_temp.clear()
+        self.h_p.clear()
+        self.h0 = 0
 
     def _back(self, now: float, window_s: float) -> tuple[float, float, float] | None:
         """The newest history entry at least ``window_s`` old (None if none)."""
-        for item in reversed(self.history):
-            if now - item[0] >= window_s:
-                return item
-        return None
+        h_t = self.h_t
+        n = len(h_t)
+        # the candidate by bisection, then the exact test ``now - t >= window_s`` (the
+        # bisection's ``t <= now - window_s`` may round the other way)
+        i = bisect_right(h_t, now - window_s, self.h0, n) - 1
+        while i + 1 < n and now - h_t[i + 1] >= window_s:
+            i += 1
+        while i >= self.h0 and not now - h_t[i] >= window_s:
+            i -= 1
+        if i < self.h0:
+            return None
+        return h_t[i], self.h_temp[i], self.h_p[i]
 
     def _pressure_rate(self, now: float, p_kpa: float) -> Reason:
         old = self._back(now, P_RATE_WINDOW_S)

@@ -4,7 +4,6 @@ limit (a token bucket) and the address claim that must hold before anything is s
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from typing import Callable
 
 from tirevs.config import ServiceConfig
@@ -36,10 +35,12 @@ _NO_SD = (NAN, NAN, NAN, NAN)
 
 def _published(e: Estimate, q: Quantities) -> Estimate:
     """``e`` with nan in place of every quantity not available."""
-    return replace(e, pressure_pa=e.pressure_pa if q.pressure is Reason.OK else NAN,
-                   temperature_degc=e.temperature_degc if q.temperature is Reason.OK else NAN,
-                   radius_m=e.radius_m if q.radius is Reason.OK else NAN,
-                   crr=e.crr if q.crr is Reason.OK else NAN)
+    ok = Reason.OK
+    return Estimate(e.t_s, e.v_mps, e.omega_radps,
+                    e.temperature_degc if q.temperature is ok else NAN,
+                    e.pressure_pa if q.pressure is ok else NAN,
+                    e.radius_m if q.radius is ok else NAN,
+                    e.crr if q.crr is ok else NAN, e.valid)
 
 
 def _frame_budget(config: ServiceConfig) -> TokenBucket:
