@@ -13,6 +13,7 @@ valid, after learning), the learning time and the cruise pressure error, metric 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import multiprocessing
 import os
@@ -29,7 +30,7 @@ sys.path.insert(0, str(HERE))
 import bench_itpms as bench  # noqa: E402
 
 from tirevs.sim import load_scenario  # noqa: E402
-from tirevs.sim.scenario import InitialState, Noise, SpeedProfile  # noqa: E402
+from tirevs.sim.scenario import InitialState, SpeedProfile  # noqa: E402
 
 DRIVE_S = 1800.0
 #: accelerations [m/s^2] each truck reaches on its one gear (its scenarios' ramps)
@@ -62,7 +63,13 @@ def speed_table(rng: np.random.Generator, accel_mps2: float) -> tuple[tuple[floa
 
 def drive_scenario(truck: str, k: int):
     """Drive ``k`` of ``truck``: the nominal itpms scenario with its own table and weather."""
-    base = load_scenario(bench.SCENARIOS / f"itpms-{truck}-nominal.yaml")
+    return seeded_drive(load_scenario(bench.SCENARIOS / f"itpms-{truck}-nominal.yaml"),
+                        truck, k)
+
+
+def seeded_drive(base, truck: str, k: int):
+    """``base`` (a Scenario) as drive ``k`` of ``truck``: its own speed table, ambient
+    temperature, GNSS tunnel and noise seed, all from ``k``."""
     rng = np.random.default_rng([k, len(truck)])
     pts = speed_table(rng, ACCEL[truck])
     ambient = round(float(rng.uniform(*AMBIENT_DEGC)), 1)
@@ -72,7 +79,7 @@ def drive_scenario(truck: str, k: int):
         speed=SpeedProfile(kind="table", points=pts),
         initial=InitialState(v_mps=pts[0][1], temperature_degc=ambient),
         ambient_temperature_degc=ambient,
-        noise=Noise(model=base.noise.model, level=base.noise.level, seed=1000 + k),
+        noise=dataclasses.replace(base.noise, seed=1000 + k),
         gnss_outages=((round(t_tunnel, 1), round(t_tunnel + float(rng.uniform(20, 90)), 1)),))
 
 

@@ -221,6 +221,8 @@ class DriveResult:
     sim_s: float
     replay_s: float
     frames: int
+    #: what run_drive's ``inspect`` returned (None: no inspect)
+    extra: object = None
 
 
 def _read(csv: Path, truth: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -331,11 +333,13 @@ def evaluate(est: pd.DataFrame, tr: pd.DataFrame, config: ServiceConfig, layout:
 def run_drive(truck: str, case: str, a_r: float, workdir: Path, reference: str = CCVS1,
               absolute: str = "", scenario_path: Path | None = None,
               changes: dict | None = None, config_changes: dict | None = None,
-              keep: bool = False, scenario=None) -> DriveResult:
+              keep: bool = False, scenario=None, inspect=None) -> DriveResult:
     """Simulate one drive and replay it: ``scenario`` (a Scenario), else the file
     ``scenario_path``, else configs/scenarios/itpms-<truck>-<case>.yaml; ``changes`` go to
     the scenario (e.g. a shorter ``duration_s``), ``config_changes`` to the service
-    configuration's sections."""
+    configuration's sections. ``inspect(estimates_csv, truth_csv, config, layout,
+    scenario)``, if given, looks at the files before they are removed; what it returns is
+    the result's ``extra``."""
     sc = scenario or load_scenario(scenario_path or SCENARIOS / f"itpms-{truck}-{case}.yaml")
     sc = sc.with_changes(plant={**sc.plant, "radius_pressure_pct_per_pct": a_r},
                          **(changes or {}))
@@ -355,10 +359,12 @@ def run_drive(truck: str, case: str, a_r: float, workdir: Path, reference: str =
         t2 = time.perf_counter()
         est, tr = _read(job.csv_path, folder / "truth.csv")
         wheels = evaluate(est, tr, config, layout, sc)
+        extra = inspect(job.csv_path, folder / "truth.csv", config, layout, sc) \
+            if inspect is not None else None
     finally:
         if not keep:
             shutil.rmtree(folder, ignore_errors=True)
-    return DriveResult(truck, case, a_r, kind, wheels, t1 - t0, t2 - t1, sim.frames)
+    return DriveResult(truck, case, a_r, kind, wheels, t1 - t0, t2 - t1, sim.frames, extra)
 
 
 # ------------------------------------------------------------------ tables
