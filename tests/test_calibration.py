@@ -35,6 +35,7 @@ from tirevs.engine.checkpoint import (
 from tirevs.engine.engine import Engine, Reason, Status
 from tirevs.engine.kernel import Stop
 from tirevs.engine.warning import NO_WARNING, UNDER
+from tirevs.estimators.base import HEAD, PRESSURE
 from tirevs.j1939.codec import Codec
 from tirevs.sim import load_scenario
 from tirevs.sim.vehicle import load_vehicle
@@ -362,3 +363,34 @@ def test_a_calibrating_estimate_goes_out_as_not_available():
                                       int(Status.CALIBRATING), 7, 1)
     assert codec.decode_output(arb, data, 0.0).values["status"] == Status.NOT_AVAILABLE
     assert Reason.CALIBRATING.status is Status.CALIBRATING
+
+
+def test_a_wheel_restarted_after_a_divergence_keeps_the_thermal_models_temperature():
+    """A driven wheel's estimator restarts from the ambient after a divergence; the radius
+    estimator's temperature is the thermal model's alone, and the warning brings the
+    reference to it, so the calibration restarts it again from its own thermal model (a
+    dual end at 42 degC restarted at 15 degC read 8.6 % over-inflated for many minutes and
+    hid a 20 % leak)."""
+    cfg = load_service_config(CONFIG_DIR / "paper-truck-virtual.yaml")
+    wheels = tuple(WheelConfig(name=n, location=loc, speed_signal=f"HRW.{s}_mps",
+                               driven=driven)
+                   for n, loc, s, driven in (("fl", 0x00, "front_left", False),
+                                             ("fr", 0x01, "front_right", False),
+                                             ("rl", 0x10, "rear_left", True),
+                                             ("rr", 0x11, "rear_right", True)))
+    cal = CalibrationConfig(enabled=True, learn_time_s=60.0, tracking_tau_s=60.0)
+    engine = Engine(dataclasses.replace(
+        cfg, wheels=wheels, calibration=cal,
+        estimator=dataclasses.replace(cfg.estimator, name="radius")))
+    ambient = cfg.estimator.ambient_temperature_degc
+    _replay(engine, _synthetic([LEARN], vds=False))
+    warm = [r.estimate.temperature_degc for r in engine.report(engine.bus_time_s)]
+    assert min(warm) > ambient + 3.0  # the tires warmed: the test can tell
+    engine.wheels.bank.states[2, HEAD.x + PRESSURE] = 100.0  # out of the physical region
+    _replay(engine, _synthetic([(10.0, (1.0,) * 4, 1.0)], t0=400.0, vds=False))
+    rear_left = engine.wheels.wheels[2]
+    assert 400.0 <= rear_left.diverged_at < 401.0
+    reports = engine.report(engine.bus_time_s)
+    assert reports[2].valid, reports[2].reason
+    assert abs(reports[2].estimate.temperature_degc - warm[2]) < 1.0
+    assert abs(reports[2].loss_fraction - reports[3].loss_fraction) < 0.01

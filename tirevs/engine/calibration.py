@@ -59,6 +59,10 @@ ABS_MIN_SAMPLES = 30
 ABS_RATIO_BOUNDS = (0.8, 1.25)
 #: at most one log line per this much bus time for refused resets
 REFUSAL_LOG_PERIOD_S = 10.0
+#: a wheel restarted after a divergence whose estimator's temperature is further than this
+#: from the thermal model's [K] restarts again from the thermal model's (see
+#: Calibration._resume_diverged)
+RESUME_TOLERANCE_K = 2.0
 
 
 class Origin(enum.Enum):
@@ -148,12 +152,14 @@ class WheelCalibration:
 
     __slots__ = ("calibrated", "learned_s", "v_scale", "reference_kpa", "calibrated_at_s",
                  "seed_sum", "seed_n", "seeded", "deviation", "temperature_degc", "prm",
-                 "settle_until_s")
+                 "settle_until_s", "diverged_seen_s")
 
     def __init__(self, reference_kpa: float, prm: np.ndarray) -> None:
         self.prm = prm  # the wheel's model parameters (eqs. (10)-(12))
         #: no learning before this bus time (nan: the wheel's estimator has not started)
         self.settle_until_s = math.nan
+        #: the last divergence of the wheel's estimator seen (bus time)
+        self.diverged_seen_s = -math.inf
         #: the tire temperature by the thermal model (9)-(11), open loop (nan: not started)
         self.temperature_degc = math.nan
         self.calibrated = False
@@ -279,6 +285,7 @@ class Calibration:
         in_window = cfg.speed_min_mps <= v <= cfg.speed_max_mps \
             and abs(self._accel) <= cfg.steady_accel_mps2
         self._warm_up(v, dt)
+        self._resume_diverged()
         errors = self._errors(t_s)
         if in_window:
             for wh, c in zip(self.wheels.wheels, self.cal):
@@ -312,6 +319,24 @@ class Calibration:
             tau = time_constant(v_w, c.prm)
             c.temperature_degc += dt / (tau + dt) * (
                 stationary_temperature(v_w, self._t_amb, c.prm) - c.temperature_degc)
+
+    def _resume_diverged(self) -> None:
+        """A wheel whose estimator restarted after a divergence from a temperature far from
+        the thermal model's (a driven wheel restarts from the ambient) restarts again from
+        the thermal model's: its temperature is (9)-(11) open loop in the radius estimators
+        and the warning brings the reference to it (a dual end at 42 degC restarted at 15
+        degC reads 8.6 % over-inflated for the tire's 15-60 min time constant: the 4x2's
+        drive leak at a_R 0.015 was unseen)."""
+        for wh, c in zip(self.wheels.wheels, self.cal):
+            if wh.diverged_at <= c.diverged_seen_s or not wh.started:
+                continue
+            c.diverged_seen_s = wh.diverged_at
+            temp = float(wh.est.state[TEMPERATURE])
+            if c.temperature_degc == c.temperature_degc and \
+                    not abs(temp - c.temperature_degc) <= RESUME_TOLERANCE_K:
+                settle = c.settle_until_s
+                self._restart_wheel(wh, c)
+                c.settle_until_s = settle  # a continuation: its learning need not settle again
 
     def _errors(self, t_s: float) -> list[float]:
         """Per wheel, the relative error of its pressure estimate against its reference at
