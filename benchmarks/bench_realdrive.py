@@ -92,6 +92,14 @@ def availability_columns(columns) -> dict[str, str | None]:
     return out
 
 
+def _flag(column: pd.Series) -> np.ndarray:
+    """A validity column as booleans (1/0, true/false, True/False; anything else: False)."""
+    if column.dtype == bool:
+        return column.to_numpy()
+    text = column.astype(str).str.strip().str.lower()
+    return text.isin(("1", "1.0", "true", "yes")).to_numpy()
+
+
 def _bounds(q: str, values: np.ndarray, ambient_degc: float, reference_kpa: float,
             loaded_radius_m: float) -> np.ndarray:
     """Which ``values`` of quantity ``q`` are inside its physical bounds (nan: outside)."""
@@ -141,7 +149,7 @@ def inspect(csv: Path, truth: Path, config, layout, scenario) -> dict[int, Wheel
         for q, col in QUANTITIES.items():
             values = pd.to_numeric(w[col], errors="coerce").to_numpy(dtype=float)
             if avail_cols[q] is not None:
-                marked = pd.to_numeric(w[avail_cols[q]], errors="coerce").to_numpy() == 1
+                marked = _flag(w[avail_cols[q]])
             else:  # the row's valid, and a number (C_rr of a free wheel is nan, not invalid)
                 marked = valid & np.isfinite(values)
             # a quantity marked available that is nan, or outside its bounds, is not physical
