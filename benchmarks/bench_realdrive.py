@@ -66,15 +66,21 @@ T_MAX_DEGC = 150.0
 #: a tire's gauge pressure is above 0, and at most its cold reference brought to T_MAX_DEGC
 #: by the ideal-gas law (6) (no air comes in while driving)
 #: the radius: a loaded tire is at most ~5 % below its unloaded radius and grows < 1 % at
-#: 90 km/h; a flat one sits on its sidewalls, ~20 % below: [0.8, 1.1] x its loaded radius
+#: 90 km/h; a flat one sits on its sidewalls, ~20 % below: [0.8, 1.1] x its loaded radius,
+#: widened to what the model's radius sensitivity a_R (12) gives at the pressure bounds
+#: (0 and the hot maximum), 2 % more for its speed term (a_R 0.3, the paper's, moves the
+#: radius 13 % at +44 % of pressure)
 RADIUS_BOUNDS = (0.8, 1.1)
+RADIUS_SPEED_MARGIN = 0.02
 #: C_rr: truck tires (UN R117 C3) are 4-8e-3 (EU label classes A-E), twice that deflated;
 #: negative or above 0.05 is no tire
 CRR_BOUNDS = (0.0, 0.05)
 PHYSICAL_BOUNDS = {"temperature": f"[ambient - {T_BELOW_AMBIENT_K:g}, {T_MAX_DEGC:g}] degC",
                    "pressure": f"(0, reference x (273.15 + {T_MAX_DEGC:g}) / (273.15 + "
                                "ambient)] kPa",
-                   "radius": f"[{RADIUS_BOUNDS[0]:g}, {RADIUS_BOUNDS[1]:g}] x loaded radius",
+                   "radius": f"[min({RADIUS_BOUNDS[0]:g}, 1 - a_R), max({RADIUS_BOUNDS[1]:g}, "
+                             f"1 + a_R x (p_max / reference - 1) + {RADIUS_SPEED_MARGIN:g})] x "
+                             "loaded radius",
                    "crr": f"[{CRR_BOUNDS[0]:g}, {CRR_BOUNDS[1]:g}]"}
 #: the grade profile's start is moved by up to this much for the --hours drives [m]
 GRADE_SHIFT_M = (0.0, 12000.0)
@@ -101,17 +107,19 @@ def _flag(column: pd.Series) -> np.ndarray:
 
 
 def _bounds(q: str, values: np.ndarray, ambient_degc: float, reference_kpa: float,
-            loaded_radius_m: float) -> np.ndarray:
+            loaded_radius_m: float, a_r: float) -> np.ndarray:
     """Which ``values`` of quantity ``q`` are inside its physical bounds (nan: outside)."""
+    p_max = reference_kpa * (273.15 + T_MAX_DEGC) / (273.15 + ambient_degc)
     with np.errstate(invalid="ignore"):
         if q == "temperature":
             return (values >= ambient_degc - T_BELOW_AMBIENT_K) & (values <= T_MAX_DEGC)
         if q == "pressure":
-            p_max = reference_kpa * (273.15 + T_MAX_DEGC) / (273.15 + ambient_degc)
             return (values > 0.0) & (values <= p_max)
         if q == "radius":
-            return (values >= RADIUS_BOUNDS[0] * loaded_radius_m) & \
-                (values <= RADIUS_BOUNDS[1] * loaded_radius_m)
+            lo = min(RADIUS_BOUNDS[0], 1.0 - a_r)
+            hi = max(RADIUS_BOUNDS[1], 1.0 + a_r * (p_max / reference_kpa - 1.0)
+                     + RADIUS_SPEED_MARGIN)
+            return (values >= lo * loaded_radius_m) & (values <= hi * loaded_radius_m)
         return (values >= CRR_BOUNDS[0]) & (values <= CRR_BOUNDS[1])
 
 
@@ -123,6 +131,8 @@ class WheelQuality:
     source: str                     #: "per-quantity columns" or "valid"
     available: dict[str, float]     #: per quantity, share of rows after learning [%]
     out_of_bounds: dict[str, int]   #: per quantity, rows marked available and outside
+    #: per quantity with rows outside, the lowest and highest value marked available
+    extremes: dict[str, tuple[float, float]]
     reason: str                     #: the commonest reason of rows not valid after learning
 
 
@@ -145,7 +155,9 @@ def inspect(csv: Path, truth: Path, config, layout, scenario) -> dict[int, Wheel
         after = w["t"].to_numpy() >= learned if math.isfinite(learned) else \
             np.zeros(len(w), dtype=bool)
         valid = w["valid"].to_numpy() == 1
-        available, outside = {}, {}
+        a_r = float(wc.truck_overrides.get("radius_pressure_pct_per_pct",
+                                           layout.params.radius_pressure_pct_per_pct))
+        available, outside, extremes = {}, {}, {}
         for q, col in QUANTITIES.items():
             values = pd.to_numeric(w[col], errors="coerce").to_numpy(dtype=float)
             if avail_cols[q] is not None:
@@ -153,13 +165,17 @@ def inspect(csv: Path, truth: Path, config, layout, scenario) -> dict[int, Wheel
             else:  # the row's valid, and a number (C_rr of a free wheel is nan, not invalid)
                 marked = valid & np.isfinite(values)
             # a quantity marked available that is nan, or outside its bounds, is not physical
-            inside = _bounds(q, values, ambient, reference, loaded)
+            inside = _bounds(q, values, ambient, reference, loaded, a_r)
             outside[q] = int((marked & ~inside).sum())
+            if outside[q]:
+                shown = values[marked]
+                extremes[q] = (float(np.nanmin(shown)), float(np.nanmax(shown))) \
+                    if np.isfinite(shown).any() else (math.nan, math.nan)
             available[q] = float(100.0 * marked[after].mean()) if after.any() else 0.0
         reasons = Counter(w["reason"].to_numpy()[after & ~valid])
         out[wc.location] = WheelQuality(
             wc.location, "per-quantity columns" if any(avail_cols.values()) else "valid",
-            available, outside, reasons.most_common(1)[0][0] if reasons else "")
+            available, outside, extremes, reasons.most_common(1)[0][0] if reasons else "")
     return out
 
 
@@ -222,6 +238,20 @@ def drive_table(results: list) -> str:
     return bench._table(["truck", "a_R", "drive", "amb [C]", "wheel", "kind", "learned [s]",
                          "e_P [%]", "available P/R/T/Crr [%]", "outside bounds P/R/T/Crr",
                          "false warn", "event", "commonest reason not valid"], rows)
+
+
+def bounds_table(results: list) -> str:
+    """Per drive and wheel end with estimates outside the bounds: how far out."""
+    rows = []
+    for truck, label, k, ambient, r in results:
+        for w in r.wheels:
+            q = r.extra[w.location]
+            for name, (lo, hi) in q.extremes.items():
+                rows.append([truck, bench._f(r.a_r, "g"), f"{label} {k}", w.name, name,
+                             str(q.out_of_bounds[name]), bench._f(lo, ".4g"),
+                             bench._f(hi, ".4g")])
+    return bench._table(["truck", "a_R", "drive", "wheel", "quantity", "rows outside",
+                         "lowest marked", "highest marked"], rows)
 
 
 def summary_table(results: list) -> str:
@@ -311,6 +341,9 @@ def main(argv: list[str] | None = None) -> int:
           "share of the estimates after learning)\n")
     shown = [x for x in results if x[2] == 0]
     print(drive_table(shown))
+    if any(q.extremes for *_, r in shown for q in r.extra.values()):
+        print("\nEstimates marked available outside the physical bounds\n")
+        print(bounds_table(shown))
     if a.hours > 0:
         print("\nNominal real drives, per wheel end over all of them\n")
         print(summary_table(results))
