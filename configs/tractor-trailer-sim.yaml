@@ -29,22 +29,22 @@ torque:
   driven_wheels: 4
   gear_ratio: 1.0
 wheels:
-  - {name: steer-left, location: 0x00, speed_signal: HRW.front_left_mps, brake_radius_m: 0.50,
+  - {name: steer-left, location: 0x00, speed_signal: HRW.front_left_mps, brake_radius_m: 0.49,
      driven: false, reference_pressure_kpa: 900, truck_overrides: &steer {
        radius_pressure_pct_per_pct: 0.015, quarter_car_mass_kg: 3750.0, loaded_radius_m: 0.49,
        wheel_inertia_kgm2: 12.0, nominal_pressure_bar: 9.0}}
-  - {name: steer-right, location: 0x01, speed_signal: HRW.front_right_mps, brake_radius_m: 0.50,
+  - {name: steer-right, location: 0x01, speed_signal: HRW.front_right_mps, brake_radius_m: 0.49,
      driven: false, reference_pressure_kpa: 900, truck_overrides: *steer}
-  - {name: drive1-left, location: 0x10, speed_signal: HRW.rear_left_mps, brake_radius_m: 0.50,
+  - {name: drive1-left, location: 0x10, speed_signal: HRW.rear_left_mps, brake_radius_m: 0.47,
      driven: true, dual: true, reference_pressure_kpa: 850, truck_overrides: &drive {
        radius_pressure_pct_per_pct: 0.015, quarter_car_mass_kg: 10000.0, normal_force_n: 20846.25,
        loaded_radius_m: 0.47, wheel_inertia_kgm2: 22.0, nominal_pressure_bar: 8.5,
        frontal_area_m2: 2.5, drag_coefficient: 0.6, crr_static_permille: 13.3}}
-  - {name: drive1-right, location: 0x13, speed_signal: HRW.rear_right_mps, brake_radius_m: 0.50,
+  - {name: drive1-right, location: 0x13, speed_signal: HRW.rear_right_mps, brake_radius_m: 0.47,
      driven: true, dual: true, reference_pressure_kpa: 850, truck_overrides: *drive}
-  - {name: drive2-left, location: 0x20, speed_signal: EBC2.rear2_left_mps, brake_radius_m: 0.50,
+  - {name: drive2-left, location: 0x20, speed_signal: EBC2.rear2_left_mps, brake_radius_m: 0.47,
      driven: true, dual: true, reference_pressure_kpa: 850, truck_overrides: *drive}
-  - {name: drive2-right, location: 0x23, speed_signal: EBC2.rear2_right_mps, brake_radius_m: 0.50,
+  - {name: drive2-right, location: 0x23, speed_signal: EBC2.rear2_right_mps, brake_radius_m: 0.47,
      driven: true, dual: true, reference_pressure_kpa: 850, truck_overrides: *drive}
   - {name: trailer1-left, location: 0x30, speed_signal: EBC2.front_left_mps, brake_radius_m: 0.50,
      driven: false, source_address: 0xC8, reference_pressure_kpa: 900, truck_overrides: &trailer {

@@ -384,7 +384,7 @@ def test_a_wheel_restarted_after_a_divergence_keeps_the_thermal_models_temperatu
         estimator=dataclasses.replace(cfg.estimator, name="radius")))
     ambient = cfg.estimator.ambient_temperature_degc
     _replay(engine, _synthetic([LEARN], vds=False))
-    warm = [r.estimate.temperature_degc for r in engine.report(engine.bus_time_s)]
+    warm = [r.raw.temperature_degc for r in engine.report(engine.bus_time_s)]
     assert min(warm) > ambient + 3.0  # the tires warmed: the test can tell
     engine.wheels.bank.states[2, HEAD.x + PRESSURE] = 100.0  # out of the physical region
     _replay(engine, _synthetic([(10.0, (1.0,) * 4, 1.0)], t0=400.0, vds=False))
@@ -392,5 +392,5 @@ def test_a_wheel_restarted_after_a_divergence_keeps_the_thermal_models_temperatu
     assert 400.0 <= rear_left.diverged_at < 401.0
     reports = engine.report(engine.bus_time_s)
     assert reports[2].valid, reports[2].reason
-    assert abs(reports[2].estimate.temperature_degc - warm[2]) < 1.0
+    assert abs(reports[2].raw.temperature_degc - warm[2]) < 1.0
     assert abs(reports[2].loss_fraction - reports[3].loss_fraction) < 0.01

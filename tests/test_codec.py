@@ -162,7 +162,7 @@ def test_codec_lists_input_pgns_and_cycle_times(codec: Codec) -> None:
 
 def test_decode_ebc2_gives_absolute_wheel_speeds(codec: Codec) -> None:
     # Front axle 0x5000 = 20480 / 256 = 80 km/h; relative raw r -> r/16 - 7.8125 km/h.
-    data = bytes([*le16(0x5000), 125, 126, 144, 100, 0, 250])
+    data = bytes([*le16(0x5000), 125, 126, 144, 100, 1, 249])
     frame = codec.decode(ID_EBC2, data, 12.5)
     assert isinstance(frame, Ebc2Frame)
     assert (frame.t_s, frame.pgn, frame.source_address) == (12.5, 65215, 0x0B)
@@ -173,11 +173,23 @@ def test_decode_ebc2_gives_absolute_wheel_speeds(codec: Codec) -> None:
         "front_right_mps": 80.0625,
         "rear_left_mps": 81.1875,  # 144/16 - 7.8125 = 1.1875
         "rear_right_mps": 78.4375,  # 100/16 - 7.8125 = -1.5625
-        "rear2_left_mps": 72.1875,
-        "rear2_right_mps": 87.8125,
+        "rear2_left_mps": 72.25,  # the range's second and last-but-one steps
+        "rear2_right_mps": 87.75,
     }
     for name, kmh in expected_kmh.items():
         assert getattr(frame, name) == pytest.approx(kmh / 3.6, rel=1e-12), name
+
+
+def test_ebc2_relative_speed_at_its_range_end_is_not_a_measurement(codec: Codec) -> None:
+    # raw 0 and 250 are -7.8125 and +7.8125 km/h: a wheel that far from the front axle is
+    # clamped by its sender, its speed unknown (a 20 % loss on a drive axle read through a
+    # 0.50 m brake radius passes +7.8 km/h at 80 km/h)
+    data = bytes([*le16(0x5000), 0, 125, 250, 100, 249, 1])
+    frame = codec.decode(ID_EBC2, data, 1.0)
+    assert frame.na_mask == 0b0000_1010 and frame.error_mask == 0
+    assert math.isnan(frame.front_left_mps) and math.isnan(frame.rear_left_mps)
+    assert frame.front_right_mps == pytest.approx(80.0 / 3.6, rel=1e-12)
+    assert frame.rear2_left_mps == pytest.approx(87.75 / 3.6, rel=1e-12)
 
 
 def test_decode_hrw(codec: Codec) -> None:
@@ -418,7 +430,13 @@ def test_fast_decoder_matches_cantools_on_random_payloads(
         for index, (field, (signals, factor)) in enumerate(REFERENCE[name].items()):
             value = getattr(frame, field)
             bit = 1 << index
-            if all(_j1939_valid(raw[s], lengths[s]) for s in signals):
+            # EBC2's relative speeds at their range's ends are the sender's clamp
+            clamped = any(s.startswith("RelSpeed") and raw[s] in (0, 250) for s in signals)
+            valid = all(_j1939_valid(raw[s], lengths[s]) for s in signals)
+            if valid and clamped:
+                assert math.isnan(value) and frame.na_mask & bit, field
+                assert not frame.error_mask & bit, field
+            elif valid:
                 expected = sum(physical[s] for s in signals) * factor
                 if field == "engine_torque_pct" and raw[HIGH_RES] <= 7:
                     expected += physical[HIGH_RES]  # SPN 4154 adds its fraction when valid
@@ -816,7 +834,7 @@ def _random_record(rng: random.Random, name: str) -> dict[str, float]:
         front = rng.uniform(10.0, 240.0) / 3.6
         values = {"front_axle_mps": front}
         for field in Ebc2Frame.VALUE_FIELDS[1:]:
-            values[field] = front + rng.uniform(-7.8, 7.8) / 3.6
+            values[field] = front + rng.uniform(-7.75, 7.75) / 3.6
         return values
     if name == "EEC1":
         return {

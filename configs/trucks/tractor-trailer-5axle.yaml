@@ -20,11 +20,11 @@ frontal_area_m2: 10.0
 drag_coefficient: 0.6
 axles:
   - {kind: steer, dual: false, load_kg: 7500.0, loaded_radius_m: 0.49, wheel_inertia_kgm2: 12.0,
-     nominal_pressure_kpa: 900.0}
+     nominal_pressure_kpa: 900.0, brake_radius_m: 0.49}
   - {kind: drive, dual: true, load_kg: 8500.0, loaded_radius_m: 0.47, wheel_inertia_kgm2: 11.0,
-     nominal_pressure_kpa: 850.0}
+     nominal_pressure_kpa: 850.0, brake_radius_m: 0.47}
   - {kind: drive, dual: true, load_kg: 8500.0, loaded_radius_m: 0.47, wheel_inertia_kgm2: 11.0,
-     nominal_pressure_kpa: 850.0}
+     nominal_pressure_kpa: 850.0, brake_radius_m: 0.47}
   - {kind: trailer, dual: false, load_kg: 7750.0, loaded_radius_m: 0.50, wheel_inertia_kgm2: 14.0,
      nominal_pressure_kpa: 900.0}
   - {kind: trailer, dual: false, load_kg: 7750.0, loaded_radius_m: 0.50, wheel_inertia_kgm2: 14.0,

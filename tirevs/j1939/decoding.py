@@ -59,6 +59,9 @@ class InputLayout:
 
 
 _EBC2_WHEEL_BITS: Final = 0b111_1110
+#: the magnitude [m/s] at which EBC2's relative speeds end (SPN 905-910: 1/16 km/h per bit
+#: from -7.8125 km/h, raw 0-250), less a thousandth of a bit for the decoder's rounding
+EBC2_RELATIVE_END_MPS: Final = (7.8125 - 0.001 / 16.0) / 3.6
 
 
 def _build_ebc2(
@@ -75,27 +78,21 @@ def _build_ebc2(
     rear2_left: float,
     rear2_right: float,
 ) -> Ebc2Frame:
-    """Turn EBC2's relative speeds (SPN 905-910) into absolute ones: SPN 904 + SPN 90x."""
+    """Turn EBC2's relative speeds (SPN 905-910) into absolute ones: SPN 904 + SPN 90x.
+    A relative speed at either end of its range (+-7.8125 km/h) is the sender's clamp, not
+    a measurement: that wheel speed is not available."""
     # A missing front axle speed (bit 0) makes every absolute wheel speed missing.
     if err & 1:
         err |= _EBC2_WHEEL_BITS
     elif na & 1:
         na |= _EBC2_WHEEL_BITS
+    rel = [front_left, front_right, rear1_left, rear1_right, rear2_left, rear2_right]
+    for k, r in enumerate(rel):
+        if abs(r) >= EBC2_RELATIVE_END_MPS:
+            na |= 2 << k
+            rel[k] = NAN
     na &= ~err
-    return Ebc2Frame(
-        t_s,
-        pgn,
-        sa,
-        na,
-        err,
-        front,
-        front + front_left,
-        front + front_right,
-        front + rear1_left,
-        front + rear1_right,
-        front + rear2_left,
-        front + rear2_right,
-    )
+    return Ebc2Frame(t_s, pgn, sa, na, err, front, *(front + r for r in rel))
 
 
 _EEC1_FRACTION_BIT: Final = 0b100
