@@ -79,6 +79,8 @@ class DbcConfig:
 
     inputs: tuple[str, ...] = ("../dbc/tirevs-inputs.dbc",)
     outputs: tuple[str, ...] = ("../dbc/tirevs-outputs.dbc",)
+    #: the context messages (gating, torque chain); missing file = error, empty = none
+    context: tuple[str, ...] = ("../dbc/tirevs-context.dbc",)
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -297,6 +299,44 @@ class CalibrationConfig:
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
+class GatingConfig:
+    """Holding the torque-driven part of the estimators while the driveline does not carry
+    the torque the bus reports (tirevs.engine.gates; docs/architecture.md "Gating" has the
+    signals and the reasons for the numbers). Each gate acts only where its signal is on
+    the bus; the derived ones (low speed, gear change, torque balance) once any context
+    message has been seen. ``*_hold_s``: the hold after the gate releases."""
+
+    enabled: bool = True
+    brake_pedal_pct: float = 2.0
+    retarder_pct: float = 2.0
+    min_speed_mps: float = 2.0
+    gear_change_fraction: float = 0.01
+    grade_pct: float = 0.5
+    grade_distance_m: float = 100.0
+    balance_window_s: float = 2.0
+    balance_mps2: float = 0.1
+    brake_hold_s: float = 1.0
+    clutch_hold_s: float = 0.5
+    shift_hold_s: float = 0.5
+    retarder_hold_s: float = 1.0
+    abs_hold_s: float = 1.0
+    low_speed_hold_s: float = 1.0
+    gear_change_hold_s: float = 0.5
+    grade_hold_s: float = 2.0
+    balance_hold_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.name != "enabled" and not value >= 0:
+                raise ValueError(f"{f.name} must be >= 0")
+        for name in ("min_speed_mps", "gear_change_fraction", "grade_pct", "grade_distance_m",
+                     "balance_window_s", "balance_mps2"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0")
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
 class ServiceSettings:
     """Service internals: queue size, input staleness, health-line period.
 
@@ -383,6 +423,7 @@ class ServiceConfig:
     warning: WarningConfig = WarningConfig()
     service: ServiceSettings = ServiceSettings()
     calibration: CalibrationConfig = CalibrationConfig()
+    gating: GatingConfig = GatingConfig()
     input_sources: dict = dataclasses.field(default_factory=dict)
     #: the file it was read from (set by :func:`load_service_config`, not in the file)
     source: str = dataclasses.field(default="", metadata={"file": False})
@@ -458,7 +499,8 @@ def load_service_config(path: str | Path) -> ServiceConfig:
         make_estimator("freeroll", gains=cfg.estimator.freeroll_gains)
     except (TypeError, ValueError) as exc:
         errors.add("estimator.freeroll_gains", str(exc))
-    for group, names in (("inputs", cfg.dbc.inputs), ("outputs", cfg.dbc.outputs)):
+    for group, names in (("inputs", cfg.dbc.inputs), ("outputs", cfg.dbc.outputs),
+                         ("context", cfg.dbc.context)):
         for i, name in enumerate(names):
             if not cfg.resolve(name).is_file():
                 errors.add(f"dbc.{group}[{i}]", f"no such file {cfg.resolve(name)}")

@@ -14,10 +14,11 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from tirevs.config import ServiceConfig
-from tirevs.engine import kernel
+from tirevs.config import DRIVEN_RADIUS, ServiceConfig
+from tirevs.engine import gates, gating, kernel
 from tirevs.engine.kernel import Role, Verdict
 from tirevs.j1939.codec import Codec, HrwFrame
+from tirevs.j1939.context import ContextTables
 from tirevs.j1939.ids import (
     INPUT_NAMES,
     INPUT_PGNS,
@@ -87,11 +88,15 @@ class Admission:
         Each (PGN, source address) named gets a slot of its own, after the usual slots
         (``slot_of_sender``), so that two ECUs sending one PGN (a trailer gateway's EBC2 and
         the tractor's) both feed wheels.
+    context : ContextTables, optional
+        The context messages (EEC3's friction, the gates' signals); None: none. Their
+        PGNs get slots after all others (``gate_slot_of``), not in :meth:`presence`.
     """
 
     def __init__(self, config: ServiceConfig, codec: Codec,
                  wheel_speeds: Sequence[tuple[str, float]],
-                 wheel_sources: Sequence[int | None] | None = None) -> None:
+                 wheel_sources: Sequence[int | None] | None = None,
+                 context: ContextTables | None = None) -> None:
         cycle = codec.input_cycle_time_s
         mult = config.service.stale_multiple
         self.stale_s = {pgn: mult * cycle.get(pgn, DEFAULT_PERIOD_S) for pgn in codec.input_pgns}
@@ -105,13 +110,23 @@ class Admission:
         #: the slots of (PGN, source address) that wheels name, after the usual ones
         self.slot_of_sender = {key: len(pgns) + j for j, key in enumerate(sorted(
             {(pgn, sa) for pgn, sa in zip(wheel_msgs, sources) if sa is not None}))}
+        wheel_pgns = {pgn for pgn, sa in zip(wheel_msgs, sources) if sa is None}
+        self._wheel_pgns = wheel_pgns
         tables = {pgn: codec.field_table(pgn) for pgn in pgns}
-        self.state = kernel.new_state(len(pgns) + len(self.slot_of_sender),
-                                      max(len(f) for _, f in tables.values()),
-                                      len(wheel_speeds))
+        ctx = context if context is not None else ContextTables({})
+        ctx_slots = gating.context_slots(config, ctx, Role.GATE, Role.FRICTION)
+        n_usual = len(pgns) + len(self.slot_of_sender)
+        #: the slots of the context-only PGNs (EEC3, EBC1, ETC1, ERC1), after the others
+        self.gate_slot_of = {c.pgn: n_usual + j for j, c in enumerate(ctx_slots)}
+        for c in ctx_slots:
+            self.stale_s.setdefault(c.pgn, mult * c.period_s)
+        checks = self._checks(config, ctx, codec)
+        self.state = kernel.new_state(n_usual + len(ctx_slots),
+                                      max(len(f) for _, f in [*tables.values(), *(
+                                          (0, c.fields) for c in ctx_slots)]),
+                                      len(wheel_speeds), len(checks))
         self.clock = self.state.clock[0]
         self._init_clock(config)
-        wheel_pgns = {pgn for pgn, sa in zip(wheel_msgs, sources) if sa is None}
         pinned = {INPUT_PGNS[name]: sa for name, sa in config.input_sources.items()}
         abs_ref = config.calibration.absolute_reference
         abs_pgn = INPUT_PGNS[abs_ref.split(".")[0]] if abs_ref else -1
@@ -151,9 +166,61 @@ class Admission:
                 wheel["field"] = HrwFrame.VALUE_FIELDS.index(fld)
                 if self.state.slots[k]["role"] == Role.WHEELS:
                     self.state.slots[k]["used_fields"] |= 1 << int(wheel["field"])
+        self._init_gates(config, ctx_slots, checks)
         #: the sender changes logged (``counts.sender_changes`` ahead of it: log them)
         self.sender_changes_logged = 0
         self._sender_logged_at = -math.inf
+
+    def _checks(self, config: ServiceConfig, ctx: ContextTables, codec: Codec) -> list[dict]:
+        """The gates' checks (:func:`tirevs.engine.gating.build_checks`)."""
+        def slot_of(pgn: int) -> int:
+            return self.slot_of.get(pgn, self.gate_slot_of.get(pgn, -1))
+
+        def kernel_slot(pgn: int, role: Role) -> int:
+            return self.slot_of[pgn] if pgn in self.slot_of and _role(
+                pgn, self.v_pgn, self._wheel_pgns, -1) == role else -1
+
+        pitch = (PGN_VDS, codec.field_table(PGN_VDS)[1][1]) \
+            if PGN_VDS in codec.input_pgns else None
+        quarter = config.estimator.name != DRIVEN_RADIUS and any(
+            w.driven for w in config.wheels)
+        return gating.build_checks(config, ctx, slot_of, self.stale_s.__getitem__, pitch,
+                                   kernel_slot(self.v_pgn, Role.SPEED), self.v_pgn,
+                                   kernel_slot(PGN_ETC2, Role.GEAR), quarter,
+                                   frozenset(self.gate_slot_of))
+
+    def _init_gates(self, config: ServiceConfig, ctx_slots, checks: list[dict]) -> None:
+        """The context slots, the checks, the wheels' gates and the torque balance's truck."""
+        state = self.state
+        for c, k in zip(ctx_slots, self.gate_slot_of.values()):
+            slot = state.slots[k]
+            slot["key"] = c.pgn << 8
+            slot["role"] = c.role
+            slot["min_length"] = c.length
+            slot["n_fields"] = len(c.fields)
+            slot["stale_s"] = self.stale_s[c.pgn]
+            slot["min_interval_s"] = min(BURST_FRACTION * c.period_s, BURST_MAX_INTERVAL_S)
+            slot["used_fields"] = 1 if c.role == Role.FRICTION else 0
+            for f, (shift, mask, vmax, _, scale, offset) in enumerate(c.fields):
+                state.fields[k, f] = (shift, mask, vmax, scale, offset)
+            if c.role == Role.FRICTION:
+                self.clock["friction_stale_s"] = self.stale_s[c.pgn]
+        for j, check in enumerate(checks):
+            for name, value in check.items():
+                state.checks[j][name] = value
+            state.slots[check["slot"]]["checks"] += 1
+        state.wheels["gates"] = gating.wheel_gates(config)
+        truck = config.truck_params()
+        quarter = [w for w in config.wheels if w.driven]
+        if quarter:
+            gating.balance_record(quarter[0].params(truck).to_array(), state.balance[0])
+
+    def gate_holding(self, index: int, t_s: float) -> int:
+        """The gate (the int of a :class:`~tirevs.engine.gates.Gate`) holding wheel
+        ``index`` at bus time ``t_s``, or -1."""
+        if not t_s < self.clock["held_until"]:
+            return -1
+        return gates.holding(self.state.checks, int(self.state.wheels[index]["gates"]), t_s)
 
     def slot_of_wheel(self, pgn: int, source_address: int | None) -> int:
         """The slot a wheel's speed message comes in (its sender's own, or the usual)."""

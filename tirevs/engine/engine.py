@@ -30,6 +30,7 @@ from tirevs.engine.resets import TPRS_PF, Origin, Refusal, ResetRequests
 from tirevs.engine.stats import EngineStats
 from tirevs.engine.wheels import EVENT_LOG_PERIOD_S, WheelSet
 from tirevs.j1939.codec import Codec, InputFrame, Rejected
+from tirevs.j1939.context import ContextTables
 from tirevs.j1939.ids import INPUT_PGNS, PGN_ID_MASK
 from tirevs.ratelimit import RateLimitedLog
 
@@ -64,7 +65,9 @@ class Engine:
         self.params = config.truck_params()
         self.inputs = Admission(config, self.codec,
                                 [(w.speed_signal, w.brake_radius_m) for w in config.wheels],
-                                [w.source_address for w in config.wheels])
+                                [w.source_address for w in config.wheels],
+                                ContextTables.from_files(
+                                    [config.resolve(p) for p in config.dbc.context]))
         self.stats = EngineStats(self.inputs.state.counts[0])
         # the compiled path's sender-change counter, read after every frame: a view bound
         # once (a field of the record row costs four times as much to read)

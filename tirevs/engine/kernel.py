@@ -19,6 +19,7 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
+from tirevs.engine import gates
 from tirevs.estimators.base import in_physical_region
 from tirevs.estimators.ekf import ekf_step
 from tirevs.estimators.freeroll import freeroll_step
@@ -46,6 +47,8 @@ class Role(enum.IntEnum):
     TORQUE = 3   #: engine percent torque (EEC1)
     GEAR = 4     #: gear ratio (ETC2)
     PYTHON = 5   #: decoded by the codec in the engine's Python (EBC2's relative speeds)
+    GATE = 6     #: context for the gates only (EBC1, ETC1, ERC1: tirevs.engine.gates)
+    FRICTION = 7  #: the engine's friction percent torque (EEC3), off EEC1's torque
 
 
 class Stop(enum.IntEnum):
@@ -89,6 +92,11 @@ CLOCK = np.dtype([
     ("jump_agree_s", np.float64),
     ("jump_forget_s", np.float64),
     ("poll_clock_back_s", np.float64),
+    ("friction_pct", np.float64),  # EEC3's friction percent torque, its time, its stale time
+    ("t_friction", np.float64),
+    ("friction_stale_s", np.float64),
+    ("held_until", np.float64),    # a gate holds some wheel before this (gates.on_frame)
+    ("gates_armed", np.bool_),     # a context message was seen: the derived gates act
 ])
 #: one input PGN ("slot"): how it is recognised, the sender followed, its last frame and
 #: its presence record
@@ -114,6 +122,7 @@ SLOT = np.dtype([
     ("longest_gap", np.float64),
     ("longest_gap_at", np.float64),
     ("stale_sum", np.float64),
+    ("checks", np.int64),       # gates' checks read on this slot's frames (0: none)
 ])
 #: one raw field of a slot's payload: ``value = (payload >> shift & mask) * scale + offset``,
 #: valid up to ``valid_max`` (above: not available or error)
@@ -122,7 +131,8 @@ FIELD = np.dtype([("shift", np.int64), ("mask", np.int64), ("valid_max", np.int6
 #: one wheel's route (the slot and field of its wheel speed, the brake controller's radius),
 #: its last omega and the scale of the speed reference it is fed (``v * v_scale``)
 WHEEL = np.dtype([("slot", np.int64), ("field", np.int64), ("radius_m", np.float64),
-                  ("omega", np.float64), ("t_omega", np.float64), ("v_scale", np.float64)])
+                  ("omega", np.float64), ("t_omega", np.float64), ("v_scale", np.float64),
+                  ("gates", np.int64)])  # the bits of the gates.Gate that hold this wheel
 #: the per-frame counters (one record); the rejections are named as Engine.stats counts them
 REJECTED = {"bad_timestamp": "BAD_TIMESTAMP", "foreign": "FOREIGN_SOURCE",
             "outlier": "TIME_OUTLIER", "duplicate": "DUPLICATE", "burst": "BURST"}
@@ -136,7 +146,7 @@ COUNTS = np.dtype([(name, np.int64) for name in (
 # rebuild the structures inside.
 
 #: the per-frame state
-KernelState = namedtuple("KernelState", "clock slots fields wheels counts")
+KernelState = namedtuple("KernelState", "clock slots fields wheels counts checks balance")
 #: the wheels' estimators, a row per wheel: its estimator (the int of a :class:`Kind`), its
 #: state, its truck's parameters and its gains (rows padded to the longest), and the
 #: measurements of the current frame (rows v, omega, u; column = wheel; nan = none)
@@ -145,13 +155,13 @@ Bank = namedtuple("Bank", "kinds states params gains meas active")
 Frames = namedtuple("Frames", "t arbitration_id length payload")
 
 
-def new_state(n_slots: int, n_fields: int, n_wheels: int) -> KernelState:
-    """A fresh state: no input heard, no frame used."""
+def new_state(n_slots: int, n_fields: int, n_wheels: int, n_checks: int = 0) -> KernelState:
+    """A fresh state: no input heard, no frame used, ``n_checks`` gate checks."""
     clock = np.zeros(1, dtype=CLOCK)
     c = clock[0]
     for name in ("outlier_t", "outlier_last", "v", "torque_pct", "gear"):
         c[name] = np.nan
-    for name in ("last_t", "t_v", "t_torque", "t_gear"):
+    for name in ("last_t", "t_v", "t_torque", "t_gear", "t_friction", "held_until"):
         c[name] = -np.inf
     slots = np.zeros(n_slots, dtype=SLOT)
     for name in ("sender", "pinned", "fraction_field", "last_length", "sa", "by_sa"):
@@ -165,7 +175,8 @@ def new_state(n_slots: int, n_fields: int, n_wheels: int) -> KernelState:
     wheels["t_omega"] = -np.inf
     wheels["v_scale"] = 1.0
     return KernelState(clock, slots, np.zeros((n_slots, n_fields), dtype=FIELD), wheels,
-                       np.zeros(1, dtype=COUNTS))
+                       np.zeros(1, dtype=COUNTS), gates.new_checks(n_checks),
+                       np.zeros(1, dtype=gates.BALANCE))
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
@@ -318,6 +329,7 @@ def _route(state, meas, k_slot, t, payload):
     role = state.slots[k_slot].role
     fields = state.fields[k_slot]
     step = False
+    gear_before = clock.gear if role == Role.GEAR else np.nan
     if role == Role.WHEELS:
         meas[:, :] = np.nan
         for i in range(state.wheels.shape[0]):
@@ -332,7 +344,7 @@ def _route(state, meas, k_slot, t, payload):
                 wheel.t_omega = t
                 meas[1, i] = w
                 step = True
-    elif role > Role.WHEELS:  # a single value: speed, torque or gear
+    elif role > Role.WHEELS and role != Role.GATE:  # one value: speed, torque, gear, friction
         f = fields[0]
         raw, ok = raw_field(payload, f)
         if ok:
@@ -351,6 +363,8 @@ def _route(state, meas, k_slot, t, payload):
                     fr, fr_ok = raw_field(payload, fraction)
                     if fr_ok:
                         x += fr * fraction.scale + fraction.offset
+                if clock.t_friction >= t - clock.friction_stale_s:
+                    x -= clock.friction_pct  # net torque: EEC1 minus EEC3's friction
                 clock.torque_pct = x
                 clock.t_torque = t
                 u = x * clock.k_torque * clock.gear
@@ -358,9 +372,15 @@ def _route(state, meas, k_slot, t, payload):
                     meas[:, :] = np.nan
                     meas[2, :] = u
                     step = True
+            elif role == Role.FRICTION:
+                clock.friction_pct = x
+                clock.t_friction = t
             elif x > 0:  # Role.GEAR
                 clock.gear = x
                 clock.t_gear = t
+    if state.slots[k_slot].checks > 0:
+        gates.on_frame(state, state.balance, k_slot, t, payload, role == Role.SPEED,
+                       gear_before)
     return step
 
 
@@ -418,6 +438,8 @@ def _ingest(bank, state, frames, k0, poll_at, idle_s):
         if verdict == Verdict.ADMIT:
             counts.na_values += _count_na(state, k_slot, payload)
             if _route(state, bank.meas, k_slot, t, payload):
+                if t < clock.held_until:
+                    gates.hold_rows(bank, state, t, Kind.FREEROLL)
                 stepped, bad = _step_rows(bank, t)
                 counts.samples += stepped
                 if bad:
@@ -433,11 +455,11 @@ def _ingest(bank, state, frames, k0, poll_at, idle_s):
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def ingest(kinds, states, params, gains, meas, active, clock, slots, fields, wheels, counts,
-           t, arbitration_id, length, payload, k0, poll_at, idle_s):
+           checks, balance, t, arbitration_id, length, payload, k0, poll_at, idle_s):
     """:func:`_ingest`: process ordinary 29-bit data frames from ``k0``; ``(k, why)``, why
     the int of a :class:`Stop` (boxing an enum member costs a microsecond a call)."""
     k, why = _ingest(Bank(kinds, states, params, gains, meas, active),
-                     KernelState(clock, slots, fields, wheels, counts),
+                     KernelState(clock, slots, fields, wheels, counts, checks, balance),
                      Frames(t, arbitration_id, length, payload), k0, poll_at, idle_s)
     return k, why.value
 
@@ -449,19 +471,31 @@ def step_rows(kinds, states, params, gains, meas, active, t):
 
 
 @njit(cache=True)
-def admit(clock, slots, fields, wheels, counts, k_slot, arb, t, payload, length):
+def admit(clock, slots, fields, wheels, counts, checks, balance, k_slot, arb, t, payload,
+          length):
     """:func:`_admit` (the int of a :class:`Verdict`)."""
-    return _admit(KernelState(clock, slots, fields, wheels, counts), k_slot, arb, t, payload,
+    return _admit(KernelState(clock, slots, fields, wheels, counts, checks, balance), k_slot, arb, t, payload,
                   length).value
 
 
 @njit(cache=True)
-def count_na(clock, slots, fields, wheels, counts, k_slot, payload):
+def count_na(clock, slots, fields, wheels, counts, checks, balance, k_slot, payload):
     """:func:`_count_na`."""
-    return _count_na(KernelState(clock, slots, fields, wheels, counts), k_slot, payload)
+    return _count_na(KernelState(clock, slots, fields, wheels, counts, checks, balance),
+                     k_slot, payload)
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def route(clock, slots, fields, wheels, counts, meas, k_slot, t, payload):
+def route(clock, slots, fields, wheels, counts, checks, balance, meas, k_slot, t, payload):
     """:func:`_route` (whether the wheels have a measurement to step with)."""
-    return _route(KernelState(clock, slots, fields, wheels, counts), meas, k_slot, t, payload)
+    return _route(KernelState(clock, slots, fields, wheels, counts, checks, balance), meas,
+                  k_slot, t, payload)
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def hold_rows(kinds, states, params, gains, meas, active, clock, slots, fields, wheels,
+              counts, checks, balance, t):
+    """:func:`gates.hold_rows` (the Python path's, before :func:`step_rows`)."""
+    gates.hold_rows(Bank(kinds, states, params, gains, meas, active),
+                    KernelState(clock, slots, fields, wheels, counts, checks, balance), t,
+                    Kind.FREEROLL)

@@ -142,7 +142,7 @@ class Publisher:
         Returns the report and whether the warning level changed."""
         reason = self.wheels.reason(wh, now_s)
         e = wh.est.estimate()
-        valid = reason is Reason.OK and e.valid
+        valid = (reason is Reason.OK or reason.held) and e.valid
         changed = False
         if monitor and valid:
             changed = wh.monitor.update(

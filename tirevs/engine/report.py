@@ -33,6 +33,21 @@ class Reason(enum.StrEnum):
     GEAR_STALE = "gear ratio stale"
     DIVERGED = "diverged (reset)"
     CALIBRATING = "calibrating"
+    # held by a gate (tirevs.engine.gates): still valid, published from the held state
+    HELD_BRAKE = "held: brake applied"
+    HELD_CLUTCH = "held: clutch open"
+    HELD_SHIFT = "held: shift in process"
+    HELD_RETARDER = "held: retarder acting"
+    HELD_ABS = "held: ABS/ASR active"
+    HELD_LOW_SPEED = "held: low speed"
+    HELD_GEAR_CHANGE = "held: gear ratio changing"
+    HELD_GRADE = "held: grade"
+    HELD_TORQUE_BALANCE = "held: torque balance does not close"
+
+    @property
+    def held(self) -> bool:
+        """A gate holds the estimate (valid, from the held state)."""
+        return self in HELD_REASONS
 
     @property
     def status(self) -> Status:
@@ -45,6 +60,12 @@ class Reason(enum.StrEnum):
         if self is Reason.CALIBRATING:
             return Status.CALIBRATING
         return Status.STALE
+
+
+#: the reason of each gate, by the int of its tirevs.engine.gates.Gate
+HELD_REASONS = (Reason.HELD_BRAKE, Reason.HELD_CLUTCH, Reason.HELD_SHIFT, Reason.HELD_RETARDER,
+                Reason.HELD_ABS, Reason.HELD_LOW_SPEED, Reason.HELD_GEAR_CHANGE,
+                Reason.HELD_GRADE, Reason.HELD_TORQUE_BALANCE)
 
 
 @dataclass(frozen=True, slots=True)

@@ -19,7 +19,7 @@ from tirevs.datatypes import NAN, Sample
 from tirevs.engine import kernel
 from tirevs.engine.admission import Admission
 from tirevs.engine.checkpoint import WheelCheckpoint
-from tirevs.engine.report import Reason
+from tirevs.engine.report import HELD_REASONS, Reason
 from tirevs.engine.stats import EngineStats
 from tirevs.engine.warning import UnderInflationMonitor
 from tirevs.estimators import Estimator, InitialGuess, make_estimator
@@ -95,6 +95,7 @@ class WheelSet:
         self._t_v, self._t_torque, self._t_gear = (clock[name] for name in
                                                    ("t_v", "t_torque", "t_gear"))
         self._t_omega = admission.state.wheels["t_omega"]
+        self._held_until = clock["held_until"]
         self._log_reset = [RateLimitedLog(log, logging.WARNING, EVENT_LOG_PERIOD_S)
                            for _ in self.wheels]
 
@@ -105,6 +106,8 @@ class WheelSet:
         wheels itself)."""
         active = self.bank.active
         waiting = self.waiting
+        if t_s < self._held_until[0]:  # a gate holds some wheel (tirevs.engine.gates)
+            kernel.hold_rows(*self.bank, *self.inputs.state, t_s)
         if waiting:
             started = [wh for wh in waiting if self._start(wh, t_s)]
             for wh in started:
@@ -188,6 +191,9 @@ class WheelSet:
                 return Reason.GEAR_STALE
         if self.calibrating[wh.index]:
             return Reason.CALIBRATING
+        gate = self.inputs.gate_holding(wh.index, now)
+        if gate >= 0:
+            return HELD_REASONS[gate]
         return Reason.OK
 
 

@@ -193,6 +193,14 @@ def freeroll_step(s, prm, g, t_new, v_m, w_m, u_m):
         x[3] = g[GAIN.pressure_max_bar]
 
 
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def freeroll_hold(s):
+    """A gate holds the radius (tirevs.engine.gates: a brake or ABS on the wheel, a driven
+    wheel's torque not the bus's): the current interval is lost, the next starts at the
+    next speed reference sample; the thermal model goes on (it needs no torque)."""
+    s[STATE.angle] = NAN
+
+
 _freeroll_batch = make_batch(freeroll_step)
 
 #: J1939's speed resolution (SPN 84, 1592-1595, 904, 517: 1/256 km/h per bit) [m/s]

@@ -20,6 +20,8 @@ from typing import Final, NamedTuple
 import numpy as np
 
 from tirevs.j1939.codec import Codec
+from tirevs.j1939.context import CONTEXT_DBC, encode_needs
+from tirevs.j1939.context import CONTEXT_NEEDS as CONTEXT_NEEDS_SI
 from tirevs.j1939.dbc import (
     MessageNeed,
     PathLike,
@@ -31,12 +33,10 @@ from tirevs.j1939.dbc import (
 )
 from tirevs.j1939.encoding import Encoder
 from tirevs.j1939.transport import CONTROL_BAM, PACKET_BYTES, PGN_TP_CM, PGN_TP_DT
-from tirevs.resources import DBC_DIR
 from tirevs.sim.scenario import Scenario
 from tirevs.sim.vehicle import VehicleLayout
 from tirevs.sim.vehicle_encoders import VehicleEncoders, VehicleRow
 
-CONTEXT_DBC: Final = DBC_DIR / "tirevs-context.dbc"
 PGN_EC1: Final = 65251  #: 0xFEE3 engine configuration 1
 _RPM: Final = 60.0 / (2.0 * math.pi)  # [rpm] per [rad/s]
 _TP_PRIORITY: Final = 7
@@ -44,31 +44,16 @@ BAM_GAP_S: Final = 0.05  #: between the frames of a BAM session (J1939-21: 50-20
 EC1_IDLE_RPM: Final = 600.0
 
 
-def _code(name: str, spn: int) -> SignalNeed:
-    return SignalNeed(name, spn, "", 1.0, enumerated=True, key=name)
-
-
 def _num(name: str, spn: int, unit: str, factor: float = 1.0) -> SignalNeed:
     return SignalNeed(name, spn, unit, factor, key=name)
 
 
 #: the context messages, their signals in the order :meth:`ContextCodec.encode` takes them
-#: (SI units: rad/s for speeds, percent, metres, N m)
-CONTEXT_NEEDS: Final = (
-    MessageNeed("EBC1", 61441, (_code("ASREngineControlActive", 561),
-                                _code("ASRBrakeControlActive", 562), _code("ABSActive", 563),
-                                _code("EBSBrakeSwitch", 1121),
-                                _num("BrakePedalPosition", 521, "%"))),
-    MessageNeed("ETC1", 61442, (_code("TransDrivelineEngaged", 560),
-                                _code("TransShiftInProcess", 574),
-                                _num("TransOutputShaftSpeed", 191, "rpm", _RPM),
-                                _num("TransInputShaftSpeed", 161, "rpm", _RPM))),
-    MessageNeed("ERC1", 61440, (_num("ActualRetarderPercentTorque", 520, "%"),)),
-    MessageNeed("EEC3", 65247, (_num("NominalFrictionPercentTorque", 514, "%"),)),
+#: (SI units: rad/s for speeds, percent, metres, N m): the engine's decoding needs
+#: (:mod:`tirevs.j1939.context`) inverted, and EC1
+CONTEXT_NEEDS: Final = encode_needs(CONTEXT_NEEDS_SI) + (
     MessageNeed("EC1", PGN_EC1, (_num("EngineSpeedAtIdlePoint1", 188, "rpm", _RPM),
                                  _num("EngineReferenceTorque", 544, "Nm"))),
-    MessageNeed("CCVS1_CONTEXT", 65265, (_code("BrakeSwitch", 597), _code("ClutchSwitch", 598))),
-    MessageNeed("VDS_CONTEXT", 65256, (_num("Altitude", 580, "m"),)),
 )
 #: period [s] and first frame [s] of each context message a real drive sends
 CONTEXT_SCHEDULE: Final = {"EBC1": (0.100, 0.0160), "ETC1": (0.010, 0.0020),

@@ -1,0 +1,213 @@
+"""Operating-condition gating, compiled: the checks that hold the torque-driven part of the
+estimators while the driveline does not carry the torque the bus reports (a brake applied,
+the clutch open, a shift, a retarder, ABS/ASR, low speed, a gear change, a grade, a torque
+balance that does not close).
+
+Each check is a row of :data:`CHECK`: a field of a slot's payload (a switch, a percent, the
+pitch) with its band, or a derived condition (:class:`Source`). A check that is on holds its
+:class:`Gate` until ``until``: its input's stale time after its last frame while on, its
+hold time after it releases. ``clock.held_until`` is the latest ``until`` of all checks, so
+that a frame with nothing held costs one comparison. docs/architecture.md ("Gating") has the
+signals and the numbers; :mod:`tirevs.engine.gating` builds the table.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+
+import numpy as np
+from numba import njit
+
+from tirevs.estimators.base import hold_torque_channel
+from tirevs.estimators.freeroll import freeroll_hold
+from tirevs.model import FASTMATH
+
+
+class Gate(enum.IntEnum):
+    """What holds an estimator (the bit of a wheel's ``gates`` mask; the order is the
+    reasons' priority)."""
+
+    BRAKE = 0
+    CLUTCH = 1
+    SHIFT = 2
+    RETARDER = 3
+    ABS = 4
+    LOW_SPEED = 5
+    GEAR_CHANGE = 6
+    GRADE = 7
+    TORQUE_BALANCE = 8
+
+
+class Source(enum.IntEnum):
+    """How a check is evaluated."""
+
+    FIELD = 0        #: a field of its slot's frames: on outside [lo, hi]
+    LOW_SPEED = 1    #: the speed reference below ``lo``
+    GEAR_CHANGE = 2  #: ETC2's ratio moved by more than ``hi`` (relative): a pulse
+    ALTITUDE = 3     #: the altitude's rise over ``lo`` metres driven, as a grade, beyond hi
+    BALANCE = 4      #: the torque balance's residual over ``lo`` seconds beyond ``hi``
+
+
+#: one check: where it is read (slot, -1 for the speed reference's frames; the raw field as
+#: FIELD's), its band, its hold, its state, and how often it was seen and valid
+CHECK = np.dtype([
+    ("source", np.int64), ("slot", np.int64), ("gate", np.int64), ("arms", np.bool_),
+    ("other", np.int64),  # ALTITUDE: the pitch's check, which replaces it once valid (-1)
+    ("shift", np.int64), ("mask", np.int64), ("valid_max", np.int64),
+    ("scale", np.float64), ("offset", np.float64),
+    ("lo", np.float64), ("hi", np.float64), ("hold_s", np.float64), ("stale_s", np.float64),
+    ("on", np.bool_), ("until", np.float64), ("seen", np.float64), ("valid", np.float64),
+    ("held", np.float64),                       # times it turned on
+    ("t0", np.float64), ("x0", np.float64), ("acc", np.float64), ("t_prev", np.float64),
+])
+#: the torque balance's truck (one record): 1/M, 1/R, drag, F_z C_rr static and speed terms
+BALANCE = np.dtype([("inv_m", np.float64), ("inv_r", np.float64), ("drag", np.float64),
+                    ("frr_s", np.float64), ("frr_v", np.float64)])
+
+
+def new_checks(n: int) -> np.ndarray:
+    """``n`` checks, none seen."""
+    checks = np.zeros(n, dtype=CHECK)
+    checks["slot"] = checks["other"] = -1
+    checks["until"] = -np.inf
+    for name in ("t0", "x0", "t_prev"):
+        checks[name] = np.nan
+    return checks
+
+
+@njit(cache=True)
+def _set(c, on, t):
+    """A check's new reading at ``t``: while on it holds for its input's stale time, after
+    it releases for its hold time."""
+    if on:
+        if not c.on:
+            c.held += 1.0
+        c.until = max(c.until, t + c.stale_s)
+    elif c.on:
+        c.until = t + c.hold_s
+    c.on = on
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def _balance(c, bal, clock, t, v):
+    """The torque balance over windows of ``c.lo`` s: the measured dv/dt against the
+    quarter car's ``(u / R - F_d - F_rr) / (M + J / R^2)`` with the bus's torque, eqs. (8)
+    and (14) with the wheel turning with the vehicle."""
+    u = clock.torque_pct * clock.k_torque * clock.gear
+    dt = t - c.t_prev
+    if not (u == u and dt <= 1.0 and dt >= 0.0):  # no torque, a gap, the first sample
+        c.t0 = t
+        c.x0 = v
+        c.acc = 0.0
+        c.t_prev = t
+        return
+    a = (u * bal.inv_r - bal.drag * v * abs(v) - bal.frr_s - bal.frr_v * v * v) * bal.inv_m
+    c.acc += a * dt
+    c.t_prev = t
+    span = t - c.t0
+    if span >= c.lo:
+        residual = (v - c.x0 - c.acc) / span
+        _set(c, abs(residual) > c.hi, t)
+        c.t0 = t
+        c.x0 = v
+        c.acc = 0.0
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def _altitude(c, clock, t, alt):
+    """The grade from the altitude over ``c.lo`` metres of the speed reference's distance."""
+    if not c.t_prev == c.t_prev or t - c.t_prev > 5.0 or not clock.v == clock.v:
+        c.x0 = alt
+        c.acc = 0.0
+        c.t_prev = t
+        return
+    c.acc += clock.v * (t - c.t_prev)
+    c.t_prev = t
+    if c.acc >= c.lo:
+        _set(c, abs(alt - c.x0) > c.hi * c.acc, t)
+        c.x0 = alt
+        c.acc = 0.0
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def on_frame(state, bal, k_slot, t, payload, speed, gear_before):
+    """The checks of an admitted frame of slot ``k_slot`` (``speed``: it carried the speed
+    reference; ``gear_before``: ETC2's ratio before it, nan when not ETC2). Updates
+    ``clock.held_until``."""
+    clock = state.clock[0]
+    checks = state.checks
+    changed = False
+    for j in range(checks.shape[0]):
+        c = checks[j]
+        src = c.source
+        if src == Source.FIELD or src == Source.ALTITUDE:
+            if c.slot != k_slot:
+                continue
+            c.seen += 1.0
+            raw = np.int64(payload >> np.uint64(c.shift)) & c.mask
+            if raw > c.valid_max:
+                continue
+            c.valid += 1.0
+            if c.arms:
+                clock.gates_armed = True
+            x = raw * c.scale + c.offset
+            if src == Source.FIELD:
+                _set(c, x < c.lo or x > c.hi, t)
+            elif clock.gates_armed and (c.other < 0 or checks[c.other].valid == 0.0):
+                _altitude(c, clock, t, x)
+            changed = True
+        elif not clock.gates_armed:
+            continue
+        elif src == Source.LOW_SPEED and speed:
+            c.seen += 1.0
+            c.valid += 1.0
+            _set(c, clock.v < c.lo, t)
+            changed = True
+        elif src == Source.BALANCE and speed:
+            c.seen += 1.0
+            c.valid += 1.0
+            _balance(c, bal[0], clock, t, clock.v)
+            changed = True
+        elif src == Source.GEAR_CHANGE and gear_before == gear_before:
+            c.seen += 1.0
+            c.valid += 1.0
+            if abs(clock.gear - gear_before) > c.hi * gear_before:
+                c.held += 1.0
+                c.until = max(c.until, t + c.hold_s)
+            changed = True
+    if changed:
+        until = -np.inf
+        for j in range(checks.shape[0]):
+            if checks[j].until > until:
+                until = checks[j].until
+        clock.held_until = until
+
+
+@njit(cache=True)
+def holding(checks, mask, t):
+    """The first gate of ``mask`` a check holds at ``t`` (-1: none)."""
+    first = 64
+    for j in range(checks.shape[0]):
+        c = checks[j]
+        if c.until > t and mask >> c.gate & 1 and c.gate < first:
+            first = c.gate
+    return first if first < 64 else -1
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def hold_rows(bank, state, t, freeroll):
+    """Hold the held wheels before a step at ``t``: a free-rolling row (kind ``freeroll``)
+    loses its radius interval and steps on (its thermal model needs no torque); a quarter
+    car keeps its temperature and pressure and follows the measured speeds, and its
+    measurements are taken off ``bank.meas`` so that the step skips it."""
+    m = bank.meas
+    for i in range(bank.states.shape[0]):
+        if not bank.active[i] or holding(state.checks, state.wheels[i].gates, t) < 0:
+            continue
+        s = bank.states[i]
+        if bank.kinds[i] == freeroll:
+            freeroll_hold(s)
+        elif not (math.isnan(m[0, i]) and math.isnan(m[1, i]) and math.isnan(m[2, i])):
+            hold_torque_channel(s, t, m[0, i], m[1, i], m[2, i])
+            m[0, i] = m[1, i] = m[2, i] = np.nan

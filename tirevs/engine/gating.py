@@ -1,0 +1,167 @@
+"""The gates' table from the configuration and the DBC files (:mod:`tirevs.engine.gates` runs
+it): which check reads which signal, its band and hold, which wheels each gate holds, and
+what the gates saw (for the replay summary and ``tirevs health``).
+
+docs/architecture.md ("Gating") gives the signals and the reasons for the numbers.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from tirevs.config import DRIVEN_RADIUS, GatingConfig, ServiceConfig
+from tirevs.engine.gates import Gate, Source
+from tirevs.j1939.context import PGN_EEC3, ContextTables
+
+#: the gates each kind of wheel is held by. A quarter car (EKF, SMO) by all: its dynamics
+#: (8) take the bus's torque as the wheel's, and its temperature comes from the torque
+#: balance. The radius estimator on a driven wheel by those that make the wheel torque not
+#: the bus's (its drive slip): brake, ABS/ASR, clutch, shift, retarder, gear change; a grade
+#: changes the torque needed, not the torque's truth. A free wheel by those that brake it.
+QUARTER_GATES = sum(1 << g for g in Gate)
+RADIUS_GATES = sum(1 << g for g in (Gate.BRAKE, Gate.CLUTCH, Gate.SHIFT, Gate.RETARDER,
+                                    Gate.ABS, Gate.GEAR_CHANGE))
+FREE_GATES = (1 << Gate.BRAKE) | (1 << Gate.ABS)
+
+#: a switch (2-bit code) is on at 1; "driveline engaged" is on (holding) at 0
+_ON = (-math.inf, 0.5)
+_OFF = (0.5, math.inf)
+
+
+@dataclass(frozen=True, slots=True)
+class ContextSlot:
+    """A slot for a context-only PGN: its PGN, minimum length, fields, role, period."""
+
+    pgn: int
+    length: int
+    fields: tuple
+    role: int
+    period_s: float
+
+
+def wheel_gates(config: ServiceConfig) -> list[int]:
+    """Per wheel, the bits of the gates that hold it (0 with gating off)."""
+    if not config.gating.enabled:
+        return [0] * len(config.wheels)
+    radius = config.estimator.name == DRIVEN_RADIUS
+    return [FREE_GATES if not w.driven else RADIUS_GATES if radius else QUARTER_GATES
+            for w in config.wheels]
+
+
+def context_slots(config: ServiceConfig, ctx: ContextTables, gate_role: int,
+                  friction_role: int) -> list[ContextSlot]:
+    """The slots of the context-only PGNs the DBC defines: EEC3 (the friction, always) and,
+    with gating on, EBC1, ETC1, ERC1."""
+    out = []
+    for name, (pgn, length, fields, period) in sorted(ctx.tables.items()):
+        if pgn == PGN_EEC3:
+            out.append(ContextSlot(pgn, length, tuple(fields.values()), friction_role, period))
+        elif name in ("EBC1", "ETC1", "ERC1") and config.gating.enabled:
+            out.append(ContextSlot(pgn, length, tuple(fields.values()), gate_role, period))
+    return out
+
+
+def _field_checks(g: GatingConfig) -> list[tuple[str, str, Gate, tuple[float, float]]]:
+    """(message, signal, gate, band: on outside [lo, hi]) of the context's field checks."""
+    brake = (-math.inf, g.brake_pedal_pct)
+    retarder = (-g.retarder_pct, g.retarder_pct)
+    return [("CCVS1_CONTEXT", "BrakeSwitch", Gate.BRAKE, _ON),
+            ("EBC1", "BrakePedalPosition", Gate.BRAKE, brake),
+            ("EBC1", "EBSBrakeSwitch", Gate.BRAKE, _ON),
+            ("CCVS1_CONTEXT", "ClutchSwitch", Gate.CLUTCH, _ON),
+            ("ETC1", "TransDrivelineEngaged", Gate.CLUTCH, _OFF),
+            ("ETC1", "TransShiftInProcess", Gate.SHIFT, _ON),
+            ("ERC1", "ActualRetarderPercentTorque", Gate.RETARDER, retarder),
+            ("EBC1", "ABSActive", Gate.ABS, _ON),
+            ("EBC1", "ASREngineControlActive", Gate.ABS, _ON),
+            ("EBC1", "ASRBrakeControlActive", Gate.ABS, _ON)]
+
+
+def hold_of(g: GatingConfig, gate: Gate) -> float:
+    """The configured hold after ``gate`` releases [s]."""
+    return {Gate.BRAKE: g.brake_hold_s, Gate.CLUTCH: g.clutch_hold_s,
+            Gate.SHIFT: g.shift_hold_s, Gate.RETARDER: g.retarder_hold_s,
+            Gate.ABS: g.abs_hold_s, Gate.LOW_SPEED: g.low_speed_hold_s,
+            Gate.GEAR_CHANGE: g.gear_change_hold_s, Gate.GRADE: g.grade_hold_s,
+            Gate.TORQUE_BALANCE: g.balance_hold_s}[gate]
+
+
+def build_checks(config: ServiceConfig, ctx: ContextTables, slot_of, stale_s, pitch_field,
+                 v_slot: int, v_pgn: int, gear_slot: int, quarter: bool,
+                 context_only: frozenset[int] = frozenset()) -> list[dict]:
+    """The checks, as the :data:`~tirevs.engine.gates.CHECK` fields: ``slot_of(pgn)`` the slot
+    of a PGN (-1: none), ``stale_s(pgn)`` its stale time, ``pitch_field`` VDS's pitch field
+    (None: none), ``v_slot``/``gear_slot`` the slots of the speed reference and of ETC2
+    (-1: not the kernel's), ``v_pgn`` the speed reference's PGN, ``quarter``: some wheel is a quarter car (the torque balance), ``context_only`` the PGNs
+    whose valid frames arm the derived gates (EBC1, ETC1, ERC1: a paper drive's bus has
+    CCVS1 with its switches, never these)."""
+    g = config.gating
+    if not g.enabled:
+        return []
+    out: list[dict] = []
+
+    def add(gate: Gate, source: Source, slot: int, pgn: int, field=None,
+            band=(-math.inf, math.inf), arms: bool = True) -> None:
+        if slot < 0:
+            return
+        shift, mask, valid_max, _, scale, offset = field or (0, 0, 0, 0, 0.0, 0.0)
+        out.append(dict(source=int(source), slot=slot, gate=int(gate), arms=arms,
+                        shift=shift, mask=mask, valid_max=valid_max, scale=scale,
+                        offset=offset, lo=band[0], hi=band[1], hold_s=hold_of(g, gate),
+                        stale_s=stale_s(pgn) if pgn >= 0 else 0.0, other=-1))
+
+    for message, signal, gate, band in _field_checks(g):
+        found = ctx.field(message, signal)
+        if found is not None:
+            add(gate, Source.FIELD, slot_of(found[0]), found[0], found[1], band,
+            arms=found[0] in context_only)
+    limit = math.atan(0.01 * g.grade_pct)
+    pitch = -1
+    if pitch_field is not None:
+        pgn, field = pitch_field
+        add(Gate.GRADE, Source.FIELD, slot_of(pgn), pgn, field, (-limit, limit), arms=False)
+        pitch = len(out) - 1 if out and out[-1]["gate"] == Gate.GRADE else -1
+    found = ctx.field("VDS_CONTEXT", "Altitude")
+    if found is not None:  # the altitude's grade, while the pitch has never been valid
+        add(Gate.GRADE, Source.ALTITUDE, slot_of(found[0]), found[0], found[1],
+            (g.grade_distance_m, 0.01 * g.grade_pct))
+        if out and out[-1]["source"] == Source.ALTITUDE:
+            out[-1]["other"] = pitch
+    add(Gate.LOW_SPEED, Source.LOW_SPEED, v_slot, v_pgn, band=(g.min_speed_mps, math.inf))
+    add(Gate.GEAR_CHANGE, Source.GEAR_CHANGE, gear_slot, -1,
+        band=(-math.inf, g.gear_change_fraction))
+    if quarter:
+        add(Gate.TORQUE_BALANCE, Source.BALANCE, v_slot, v_pgn,
+            band=(g.balance_window_s, g.balance_mps2))
+    return out
+
+
+def balance_record(prm: np.ndarray, out: np.ndarray) -> None:
+    """The torque balance's truck (``gates.BALANCE``) from a quarter car's packed parameters:
+    1/(M + J/R_l^2) (the wheel's inertia turns with the vehicle), 1/R_l, the drag coefficient and F_z C_rr's static and speed terms at the nominal
+    pressure and the reference temperature (eq. (5) without its temperature term: 30 degC
+    off moves it by about 0.004 m/s^2, a tenth of the threshold)."""
+    from tirevs.model import I_CRRS, I_CV, I_DRAG, I_FZ, I_J, I_M, I_RL, I_SPEEDK
+
+    out["inv_m"] = 1.0 / (prm[I_M] + prm[I_J] / prm[I_RL] ** 2)
+    out["inv_r"] = 1.0 / prm[I_RL]
+    out["drag"] = prm[I_DRAG]
+    out["frr_s"] = prm[I_FZ] * prm[I_CRRS]
+    out["frr_v"] = prm[I_FZ] * prm[I_CV] * prm[I_SPEEDK] * prm[I_SPEEDK]
+
+
+def gate_summary(checks: np.ndarray) -> dict[str, dict[str, float]]:
+    """Per gate: its checks, how many of their frames carried a valid value, how many times
+    it held; a gate with no valid value is blind."""
+    out = {}
+    for gate in Gate:
+        rows = checks[checks["gate"] == gate]
+        out[gate.name.lower()] = {"checks": int(rows.shape[0]),
+                                  "valid": float(rows["valid"].sum()),
+                                  "held": float(rows["held"].sum()),
+                                  "blind": bool(rows.shape[0] == 0
+                                                or rows["valid"].sum() == 0)}
+    return out
