@@ -169,7 +169,8 @@ def service_config(truck: str, layout: VehicleLayout, a_r: float, reference: str
         data = _own_config(truck, layout, a_r, ambient_degc, folder)
         kind = "driven wheel ends"
     data["dbc"] = {"inputs": [str(DBC / "tirevs-inputs.dbc")],
-                   "outputs": [str(DBC / "tirevs-outputs.dbc")]}
+                   "outputs": [str(DBC / "tirevs-outputs.dbc")],
+                   "context": [str(DBC / "tirevs-context.dbc")]}
     data["speed_reference"] = reference
     # the estimators' ambient is the drive's (a truck measures it: AMB, SPN 171)
     data.setdefault("estimator", {})["ambient_temperature_degc"] = ambient_degc

@@ -64,5 +64,6 @@ def test_missing_files_and_an_unknown_estimator_are_reported_together(tmp_path):
     msg = config_error(tmp_path, "estimator: {name: kalman}\ntruck: none.yaml\n"
                        "dbc: {inputs: [none.dbc], outputs: [none-out.dbc]}\n")
     keys = [p.split(": ", 1)[0] for p in msg.split("; ")]
-    assert keys == ["estimator.name", "dbc.inputs[0]", "dbc.outputs[0]", "truck"]
+    assert keys == ["estimator.name", "dbc.inputs[0]", "dbc.outputs[0]", "dbc.context[0]",
+                    "truck"]
     assert f"truck: no such file {tmp_path / 'none.yaml'}" in msg

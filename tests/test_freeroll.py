@@ -88,7 +88,7 @@ def test_freeroll_tracks_a_step_and_a_leak(a_r):
 def _config(tmp_path, wheels, **extra):
     data = yaml.safe_load((ROOT / "configs" / "paper-truck-virtual.yaml").read_text())
     data["dbc"] = {k: [str(ROOT / "dbc" / Path(p).name) for p in v]
-                   for k, v in data["dbc"].items()}
+                   for k, v in {"context": ["tirevs-context.dbc"], **data["dbc"]}.items()}
     data["truck"] = str(ROOT / "configs" / "paper-truck.yaml")
     data["wheels"] = wheels
     data.update(extra)

@@ -27,7 +27,8 @@ def _config(folder: Path) -> Path:
     """The drive axle's two wheel ends (HRW rear), VDS as the speed reference."""
     cfg = {
         "dbc": {"inputs": [str(DBC_DIR / "tirevs-inputs.dbc")],
-                "outputs": [str(DBC_DIR / "tirevs-outputs.dbc")]},
+                "outputs": [str(DBC_DIR / "tirevs-outputs.dbc")],
+                "context": [str(DBC_DIR / "tirevs-context.dbc")]},
         "truck": str(CONFIG_DIR / "paper-truck.yaml"),
         "speed_reference": "VDS.gnss_speed_mps",
         "torque": {"engine_reference_torque_nm": 3000.0, "axle_ratio": 3.08,

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from tirevs.engine.gating import gate_text
 from tirevs.errors import TirevsError
 
 __all__ = [
@@ -303,13 +304,20 @@ def calibration_lines(doc: Mapping[str, Any]) -> list[str]:
     return out
 
 
+def gate_lines(doc: Mapping[str, Any]) -> list[str]:
+    """The gates seen and blind (tirevs.engine.gating.gate_summary); none without them."""
+    gates = doc.get("health", {}).get("gates") or {}
+    return [gate_text(gates)] if gates else []
+
+
 def health_report(path: str | Path, max_age_s: float | None = None
                   ) -> tuple[HealthVerdict, list[str]]:
     """What ``tirevs health`` prints: the verdict on the status file ``path``
     (:func:`check_status_file`) and the lines of :func:`calibration_lines` below it."""
     verdict = check_status_file(path, max_age_s=max_age_s)
     try:
-        lines = calibration_lines(read_status(path))
+        doc = read_status(path)
+        lines = calibration_lines(doc) + gate_lines(doc)
     except (OSError, TirevsError):
         lines = []  # the verdict says what is wrong with the file
     return verdict, lines

@@ -259,10 +259,10 @@ class Observer:
             self._publish_snapshot(now)
 
     def _snapshot_stats(self) -> None:
-        self.stats = self._engine.stats.as_dict()
+        self.stats = {**self._engine.stats.as_dict(), "gates": self._engine.gate_summary()}
 
     def _publish_snapshot(self, now: float) -> None:
-        self.stats = self._engine.stats.as_dict()
+        self._snapshot_stats()
         reports = tuple(self._engine.report(now))
         self.reports = reports
         self.bus_time_s = now

@@ -23,6 +23,7 @@ from tirevs.engine import kernel
 from tirevs.engine.admission import GAP_RESEED_S, POLL_CLOCK_BACK_S, Admission
 from tirevs.engine.calibration import Calibration
 from tirevs.engine.checkpoint import WheelCheckpoint, capture, fingerprint, seed
+from tirevs.engine.gating import gate_summary
 from tirevs.engine.kernel import Role, Stop
 from tirevs.engine.publisher import Publisher
 from tirevs.engine.report import OutFrame, Reason, Status, WheelReport, quality_from_sd
@@ -293,6 +294,13 @@ class Engine:
         """Per input PGN: ``(frames, first, last, longest gap, where it began, time
         stale)`` (see :meth:`Admission.presence`)."""
         return self.inputs.presence()
+
+    def gate_summary(self) -> dict[str, dict[str, float]]:
+        """Per gate: its checks, valid values, holds, and whether it is blind
+        (:func:`tirevs.engine.gating.gate_summary`); empty with gating off."""
+        if not self.config.gating.enabled:
+            return {}
+        return gate_summary(self.inputs.state.checks)
 
     def stale_time_s(self, pgn: int) -> float:
         """The stale time of input ``pgn`` [s]."""

@@ -165,3 +165,13 @@ def gate_summary(checks: np.ndarray) -> dict[str, dict[str, float]]:
                                   "blind": bool(rows.shape[0] == 0
                                                 or rows["valid"].sum() == 0)}
     return out
+
+
+def gate_text(gates: dict) -> str:
+    """One line: the gates whose signals were seen (with how often they held) and the
+    blind ones (their signals absent from the bus or never valid)."""
+    seen = [f"{name} (held {int(g.get('held', 0))}x)" for name, g in gates.items()
+            if not g.get("blind")]
+    blind = [name for name, g in gates.items() if g.get("blind")]
+    return (f"  gates: seen {', '.join(seen) or 'none'}; blind "
+            f"{', '.join(blind) or 'none'}")

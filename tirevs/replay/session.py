@@ -364,7 +364,8 @@ class LogReplay:
             warning_events=tuple(self.warning_events), resets=stats["resets"],
             out_of_order=stats["out_of_order"], rate_limited=stats.get("rate_limited", 0),
             has_inputs=any(p.used and p.frames for p in inputs), warnings=tuple(warnings),
-            elapsed_s=elapsed, read_to_end=not reader.stopped_early)
+            elapsed_s=elapsed, read_to_end=not reader.stopped_early,
+            gates=self.engine.gate_summary())
 
 
 def _unopened(text: str) -> object:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from tirevs.engine.gating import gate_text
 from tirevs.engine.warning import level_name
 
 __all__ = ["InputPresence", "ReplaySummary", "input_presence"]
@@ -70,6 +71,8 @@ class ReplaySummary:
     elapsed_s: float
     #: False if reading stopped before the end of the file (a cut or corrupt compression)
     read_to_end: bool = True
+    #: per gate: seen or blind, how often it held (tirevs.engine.gating.gate_summary)
+    gates: dict = dataclasses.field(default_factory=dict)
 
     @property
     def span_s(self) -> float:
@@ -111,6 +114,8 @@ class ReplaySummary:
                         if self.out_of_order else "")
                      + (f"; {self.rate_limited} frames held back by the rate limit"
                         if self.rate_limited else ""))
+        if self.gates and any(not g["blind"] for g in self.gates.values()):
+            lines.append(gate_text(self.gates))
         for t, wheel, level in self.warning_events:
             lines.append(f"    +{t - self.first_s:.3f} s {wheel}: {level_name(level)}")
         wrote = [self.csv_path, self.log_path] + ([self.plot_path] if self.plot_path else [])
