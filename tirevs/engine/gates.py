@@ -19,9 +19,10 @@ import math
 import numpy as np
 from numba import njit
 
-from tirevs.estimators.base import hold_torque_channel
-from tirevs.estimators.freeroll import freeroll_hold
-from tirevs.model import FASTMATH
+from tirevs import model
+from tirevs.estimators.base import HEAD, hold_measurements
+from tirevs.estimators.freeroll import free_slip, freeroll_hold
+from tirevs.model import FASTMATH, I_RL, I_SLIPEFF
 
 
 class Gate(enum.IntEnum):
@@ -61,6 +62,9 @@ CHECK = np.dtype([
     ("held", np.float64),                       # times it turned on
     ("t0", np.float64), ("x0", np.float64), ("acc", np.float64), ("t_prev", np.float64),
 ])
+#: the time constant [s] of the speed a held quarter car follows: the EKF's own estimate
+#: averages the reference's noise over about a second at the paper's gains
+HOLD_SPEED_TAU_S = 1.0
 #: the torque balance's truck (one record): 1/M, 1/R, drag, F_z C_rr static and speed terms
 BALANCE = np.dtype([("inv_m", np.float64), ("inv_r", np.float64), ("drag", np.float64),
                     ("frr_s", np.float64), ("frr_v", np.float64)])
@@ -196,18 +200,46 @@ def holding(checks, mask, t):
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def hold_rows(bank, state, t, freeroll):
+def _held_step(s, prm, t, v, w, u):
+    """A quarter car's sample while held: the measurements kept, the clock on, the
+    temperature and pressure (and the EKF's covariance) as they were; the speed follows the
+    reference (low-passed over HOLD_SPEED_TAU_S) and the wheel speed is the steady state of (8) at the bus's torque (the slip
+    of (2) that carries it, eq. (1)), so that at the release, when the torque is the
+    wheel's again, the model starts in balance and nothing is pushed into T or P."""
+    dt = hold_measurements(s, t, v, w, u)
+    if dt < 0.0:
+        return
+    s[HEAD.t] = t
+    x = s[HEAD.x:HEAD.x + 4]
+    if not math.isnan(v):  # the reference low-passed: its noise would be an acceleration
+        x[0] += dt / (HOLD_SPEED_TAU_S + dt) * (v - x[0])
+    torque = s[HEAD.u]
+    if torque == torque and x[0] > 1.0:
+        lam = free_slip(x[2], x[3], x[0], x[1], prm, torque, 1.0)
+        radius = model.effective_radius(x[3], x[0], prm) if prm[I_SLIPEFF] > 0.5 \
+            else prm[I_RL]
+        x[1] = x[0] / (radius * (1.0 - lam))
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def hold_rows(bank, state, t, freeroll, ekf, smo):
     """Hold the held wheels before a step at ``t``: a free-rolling row (kind ``freeroll``)
     loses its radius interval and steps on (its thermal model needs no torque); a quarter
-    car keeps its temperature and pressure and follows the measured speeds, and its
-    measurements are taken off ``bank.meas`` so that the step skips it."""
+    car (``ekf``, ``smo``) keeps its temperature and pressure (:func:`_held_step`), and its
+    measurements are taken off ``bank.meas`` so that the
+    common step skips it. Returns the rows stepped here."""
     m = bank.meas
+    n = 0
     for i in range(bank.states.shape[0]):
         if not bank.active[i] or holding(state.checks, state.wheels[i].gates, t) < 0:
             continue
         s = bank.states[i]
-        if bank.kinds[i] == freeroll:
+        kind = bank.kinds[i]
+        if kind == freeroll:
             freeroll_hold(s)
-        elif not (math.isnan(m[0, i]) and math.isnan(m[1, i]) and math.isnan(m[2, i])):
-            hold_torque_channel(s, t, m[0, i], m[1, i], m[2, i])
+        elif (kind == ekf or kind == smo) and not (
+                math.isnan(m[0, i]) and math.isnan(m[1, i]) and math.isnan(m[2, i])):
+            _held_step(s, bank.params[i], t, m[0, i], m[1, i], m[2, i])
             m[0, i] = m[1, i] = m[2, i] = np.nan
+            n += 1
+    return n

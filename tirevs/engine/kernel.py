@@ -439,7 +439,8 @@ def _ingest(bank, state, frames, k0, poll_at, idle_s):
             counts.na_values += _count_na(state, k_slot, payload)
             if _route(state, bank.meas, k_slot, t, payload):
                 if t < clock.held_until:
-                    gates.hold_rows(bank, state, t, Kind.FREEROLL)
+                    counts.samples += gates.hold_rows(bank, state, t, Kind.FREEROLL, Kind.EKF,
+                                                      Kind.SMO)
                 stepped, bad = _step_rows(bank, t)
                 counts.samples += stepped
                 if bad:
@@ -496,6 +497,6 @@ def route(clock, slots, fields, wheels, counts, checks, balance, meas, k_slot, t
 def hold_rows(kinds, states, params, gains, meas, active, clock, slots, fields, wheels,
               counts, checks, balance, t):
     """:func:`gates.hold_rows` (the Python path's, before :func:`step_rows`)."""
-    gates.hold_rows(Bank(kinds, states, params, gains, meas, active),
-                    KernelState(clock, slots, fields, wheels, counts, checks, balance), t,
-                    Kind.FREEROLL)
+    return gates.hold_rows(Bank(kinds, states, params, gains, meas, active),
+                           KernelState(clock, slots, fields, wheels, counts, checks, balance),
+                           t, Kind.FREEROLL, Kind.EKF, Kind.SMO)

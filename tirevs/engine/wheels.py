@@ -107,7 +107,7 @@ class WheelSet:
         active = self.bank.active
         waiting = self.waiting
         if t_s < self._held_until[0]:  # a gate holds some wheel (tirevs.engine.gates)
-            kernel.hold_rows(*self.bank, *self.inputs.state, t_s)
+            self.stats.count("samples", kernel.hold_rows(*self.bank, *self.inputs.state, t_s))
         if waiting:
             started = [wh for wh in waiting if self._start(wh, t_s)]
             for wh in started:

@@ -100,21 +100,6 @@ def hold_measurements(s, t_new, v_m, w_m, u_m):
     return dt
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", _nrt=False)
-def hold_torque_channel(s, t_new, v_m, w_m, u_m):
-    """A sample while a gate holds the torque-driven part (tirevs.engine.gates): the
-    measurements are kept and the clock moves on, the speeds follow the measured ones, and
-    the temperature and pressure stay as they were (the quarter car's dynamics (8) with a
-    torque that is not the wheel's would move both)."""
-    if hold_measurements(s, t_new, v_m, w_m, u_m) < 0.0:
-        return
-    s[HEAD.t] = t_new
-    if not math.isnan(v_m):
-        s[HEAD.x + V] = v_m
-    if not math.isnan(w_m):
-        s[HEAD.x + OMEGA] = w_m
-
-
 def make_batch(step):
     """A compiled loop of ``step`` over a recording, writing x into ``out`` (4 x N)."""
     @njit(cache=False, fastmath=FASTMATH, error_model="numpy")
