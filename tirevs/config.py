@@ -313,7 +313,7 @@ class GatingConfig:
     gear_change_fraction: float = 0.01
     grade_pct: float = 0.5
     grade_distance_m: float = 100.0
-    balance_window_s: float = 2.0
+    balance_window_s: float = 3.0
     balance_mps2: float = 0.1
     brake_hold_s: float = 1.0
     clutch_hold_s: float = 0.5

@@ -61,6 +61,8 @@ CHECK = np.dtype([
     ("on", np.bool_), ("until", np.float64), ("seen", np.float64), ("valid", np.float64),
     ("held", np.float64),                       # times it turned on
     ("t0", np.float64), ("x0", np.float64), ("acc", np.float64), ("t_prev", np.float64),
+    ("n", np.float64), ("st", np.float64), ("sv", np.float64), ("stv", np.float64),
+    ("stt", np.float64),                        # BALANCE: the least-squares slope's sums
 ])
 #: the time constant [s] of the speed a held quarter car follows: the EKF's own estimate
 #: averages the reference's noise over about a second at the paper's gains
@@ -93,29 +95,47 @@ def _set(c, on, t):
     c.on = on
 
 
+@njit(cache=True)
+def _restart(c, t, v):
+    c.t0 = t
+    c.acc = 0.0
+    c.t_prev = t
+    c.n = c.st = c.sv = c.stv = c.stt = 0.0
+    _sample(c, t, v)
+
+
+@njit(cache=True)
+def _sample(c, t, v):
+    x = t - c.t0
+    c.n += 1.0
+    c.st += x
+    c.sv += v
+    c.stv += x * v
+    c.stt += x * x
+
+
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def _balance(c, bal, clock, t, v):
-    """The torque balance over windows of ``c.lo`` s: the measured dv/dt against the
-    quarter car's ``(u / R - F_d - F_rr) / (M + J / R^2)`` with the bus's torque, eqs. (8)
-    and (14) with the wheel turning with the vehicle."""
+    """The torque balance over windows of ``c.lo`` s: the measured dv/dt (the least-squares
+    slope of the speed samples: the end points alone would carry their noise) against the
+    mean of the quarter car's ``(u / R - F_d - F_rr) / (M + J / R^2)`` with the bus's
+    torque, eqs. (8) and (14) with the wheel turning with the vehicle."""
     u = clock.torque_pct * clock.k_torque * clock.gear
     dt = t - c.t_prev
     if not (u == u and dt <= 1.0 and dt >= 0.0):  # no torque, a gap, the first sample
-        c.t0 = t
-        c.x0 = v
-        c.acc = 0.0
-        c.t_prev = t
+        _restart(c, t, v)
         return
     a = (u * bal.inv_r - bal.drag * v * abs(v) - bal.frr_s - bal.frr_v * v * v) * bal.inv_m
     c.acc += a * dt
     c.t_prev = t
+    _sample(c, t, v)
     span = t - c.t0
     if span >= c.lo:
-        residual = (v - c.x0 - c.acc) / span
-        _set(c, abs(residual) > c.hi, t)
-        c.t0 = t
-        c.x0 = v
-        c.acc = 0.0
+        den = c.n * c.stt - c.st * c.st
+        if den > 0.0:
+            slope = (c.n * c.stv - c.st * c.sv) / den
+            _set(c, abs(slope - c.acc / span) > c.hi, t)
+        _restart(c, t, v)
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")

@@ -129,13 +129,18 @@ def build_checks(config: ServiceConfig, ctx: ContextTables, slot_of, stale_s, pi
         add(Gate.GRADE, Source.ALTITUDE, slot_of(found[0]), found[0], found[1],
             (g.grade_distance_m, 0.01 * g.grade_pct))
         if out and out[-1]["source"] == Source.ALTITUDE:
-            out[-1]["other"] = pitch
+            # a verdict per grade_distance_m: one holds until the next, which takes that
+            # distance at the lowest speed the estimators use
+            out[-1].update(other=pitch, stale_s=out[-1]["stale_s"]
+                           + g.grade_distance_m / g.min_speed_mps)
     add(Gate.LOW_SPEED, Source.LOW_SPEED, v_slot, v_pgn, band=(g.min_speed_mps, math.inf))
     add(Gate.GEAR_CHANGE, Source.GEAR_CHANGE, gear_slot, -1,
         band=(-math.inf, g.gear_change_fraction))
     if quarter:
         add(Gate.TORQUE_BALANCE, Source.BALANCE, v_slot, v_pgn,
             band=(g.balance_window_s, g.balance_mps2))
+        if out and out[-1]["source"] == Source.BALANCE:  # a verdict holds until the next
+            out[-1]["stale_s"] += g.balance_window_s
     return out
 
 
