@@ -4,7 +4,6 @@ messages of tirevs-context.dbc written by cantools, and a replay that records th
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import cantools
 import numpy as np

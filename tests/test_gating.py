@@ -7,11 +7,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 from conftest import PAPER_SCENARIO
+from framegen import CCVS1, frames_from_sim
 from gatekit import (
     EBC1,
     EEC3,
@@ -29,7 +31,6 @@ from gatekit import (
     replay,
     with_ccvs1_switches,
 )
-from framegen import CCVS1, frames_from_sim
 from scenarios import short
 
 from tirevs.config import load_service_config
@@ -232,15 +233,15 @@ def test_an_unreported_brake_ruins_the_temperature_without_gating():
                                  brake=lambda t: window[0] <= t < window[1])
     out = {}
     for gating in (False, True):
-        (t, reasons, valid, temp, p), eng = replay(config(gating={"enabled": gating}),
+        (t, _, valid, temp, p), eng = replay(config(gating={"enabled": gating}),
                                                    frames)
         truth_t = np.interp(t, r.t, r.temperature)
         truth_p = np.interp(t, r.t, r.pressure) * 100.0
         out[gating] = (np.abs(temp[valid] - truth_t[valid]).max(),
                        np.abs(p[valid] / truth_p[valid] - 1.0).max(), eng.stats.resets,
                        temp[valid].min())
-    err_off, p_off, resets_off, t_min_off = out[False]
-    err_on, p_on, resets_on, t_min_on = out[True]
+    _, p_off, resets_off, t_min_off = out[False]
+    err_on, p_on, resets_on, _ = out[True]
     assert resets_off > 0 and t_min_off < -50.0  # left [-60, 200] degC: reset
     assert resets_on == 0 and err_on < 12.0 and p_on < 0.01
     assert p_off > p_on
@@ -248,7 +249,7 @@ def test_an_unreported_brake_ruins_the_temperature_without_gating():
 
 def test_gating_config_errors_name_the_key(tmp_path):
     cfg = config()
-    data = yaml.safe_load(open(cfg.source).read())
+    data = yaml.safe_load(Path(cfg.source).read_text())
     data["truck"] = str(cfg.resolve(cfg.truck))
     data["dbc"] = {"inputs": [str(cfg.resolve(p)) for p in cfg.dbc.inputs],
                    "outputs": [str(cfg.resolve(p)) for p in cfg.dbc.outputs],
@@ -272,7 +273,7 @@ def test_gating_config_errors_name_the_key(tmp_path):
 def test_context_tables_decode_what_the_simulator_encodes():
     tables = ContextTables.from_files()
     codec = ContextCodec.from_files()
-    pgn, (shift, mask, vmax, _, scale, offset) = tables.field("ETC1", "TransOutputShaftSpeed")
+    _, (shift, mask, vmax, _, scale, offset) = tables.field("ETC1", "TransOutputShaftSpeed")
     _, data = codec.encode("ETC1", [1, 0, 150.0, 100.0])
     raw = int.from_bytes(data, "little") >> shift & mask
     assert raw <= vmax and raw * scale + offset == pytest.approx(150.0, abs=scale)

@@ -122,7 +122,7 @@ def _balance(c, bal, clock, t, v):
     torque, eqs. (8) and (14) with the wheel turning with the vehicle."""
     u = clock.torque_pct * clock.k_torque * clock.gear
     dt = t - c.t_prev
-    if not (u == u and dt <= 1.0 and dt >= 0.0):  # no torque, a gap, the first sample
+    if math.isnan(u) or not 0.0 <= dt <= 1.0:  # no torque, a gap, the first sample
         _restart(c, t, v)
         return
     a = (u * bal.inv_r - bal.drag * v * abs(v) - bal.frr_s - bal.frr_v * v * v) * bal.inv_m
@@ -141,7 +141,7 @@ def _balance(c, bal, clock, t, v):
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def _altitude(c, clock, t, alt):
     """The grade from the altitude over ``c.lo`` metres of the speed reference's distance."""
-    if not c.t_prev == c.t_prev or t - c.t_prev > 5.0 or not clock.v == clock.v:
+    if math.isnan(c.t_prev) or t - c.t_prev > 5.0 or math.isnan(clock.v):
         c.x0 = alt
         c.acc = 0.0
         c.t_prev = t
@@ -193,7 +193,7 @@ def on_frame(state, bal, k_slot, t, payload, speed, gear_before):
             c.valid += 1.0
             _balance(c, bal[0], clock, t, clock.v)
             changed = True
-        elif src == Source.GEAR_CHANGE and gear_before == gear_before:
+        elif src == Source.GEAR_CHANGE and not math.isnan(gear_before):
             c.seen += 1.0
             c.valid += 1.0
             if abs(clock.gear - gear_before) > c.hi * gear_before:
@@ -203,8 +203,7 @@ def on_frame(state, bal, k_slot, t, payload, speed, gear_before):
     if changed:
         until = -np.inf
         for j in range(checks.shape[0]):
-            if checks[j].until > until:
-                until = checks[j].until
+            until = max(until, checks[j].until)
         clock.held_until = until
 
 
@@ -234,7 +233,7 @@ def _held_step(s, prm, t, v, w, u):
     if not math.isnan(v):  # the reference low-passed: its noise would be an acceleration
         x[0] += dt / (HOLD_SPEED_TAU_S + dt) * (v - x[0])
     torque = s[HEAD.u]
-    if torque == torque and x[0] > 1.0:
+    if not math.isnan(torque) and x[0] > 1.0:
         lam = free_slip(x[2], x[3], x[0], x[1], prm, torque, 1.0)
         radius = model.effective_radius(x[3], x[0], prm) if prm[I_SLIPEFF] > 0.5 \
             else prm[I_RL]
