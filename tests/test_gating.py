@@ -279,3 +279,18 @@ def test_context_tables_decode_what_the_simulator_encodes():
     assert raw <= vmax and raw * scale + offset == pytest.approx(150.0, abs=scale)
     assert ContextTables.from_files([]).tables == {}
     assert math.isfinite(scale)
+
+
+def test_replay_summary_lists_seen_and_blind_gates(drive, tmp_path):
+    import subprocess
+    import sys
+
+    frames = merged(drive[1][:4000], periodic(EBC1, 0.1, 8.0, ebc1()))
+    log = tmp_path / "ctx.log"
+    log.write_text("".join(f"({1.7e9 + t:.6f}) vcan0 {arb:08X}#{data.hex().upper()}\n"
+                           for t, arb, data in frames))
+    out = subprocess.run([sys.executable, "-m", "tirevs", "replay", str(log), "--config",
+                          str(config().source), "-o", str(tmp_path)], capture_output=True,
+                         text=True, timeout=120, check=True).stdout
+    line = [x for x in out.splitlines() if x.strip().startswith("gates:")]
+    assert line and "seen brake" in line[0] and "shift" in line[0].split("blind")[1]

@@ -55,6 +55,7 @@ class Source(enum.IntEnum):
 CHECK = np.dtype([
     ("source", np.int64), ("slot", np.int64), ("gate", np.int64), ("arms", np.bool_),
     ("other", np.int64),  # ALTITUDE: the pitch's check, which replaces it once valid (-1)
+    ("context", np.bool_),  # read from the context DBC (not an input's field, not derived)
     ("shift", np.int64), ("mask", np.int64), ("valid_max", np.int64),
     ("scale", np.float64), ("offset", np.float64),
     ("lo", np.float64), ("hi", np.float64), ("hold_s", np.float64), ("stale_s", np.float64),

@@ -104,20 +104,21 @@ def build_checks(config: ServiceConfig, ctx: ContextTables, slot_of, stale_s, pi
     out: list[dict] = []
 
     def add(gate: Gate, source: Source, slot: int, pgn: int, field=None,
-            band=(-math.inf, math.inf), arms: bool = True) -> None:
+            band=(-math.inf, math.inf), arms: bool = True, context: bool = False) -> None:
         if slot < 0:
             return
         shift, mask, valid_max, _, scale, offset = field or (0, 0, 0, 0, 0.0, 0.0)
         out.append(dict(source=int(source), slot=slot, gate=int(gate), arms=arms,
                         shift=shift, mask=mask, valid_max=valid_max, scale=scale,
                         offset=offset, lo=band[0], hi=band[1], hold_s=hold_of(g, gate),
-                        stale_s=stale_s(pgn) if pgn >= 0 else 0.0, other=-1))
+                        stale_s=stale_s(pgn) if pgn >= 0 else 0.0, other=-1,
+                        context=context))
 
     for message, signal, gate, band in _field_checks(g):
         found = ctx.field(message, signal)
         if found is not None:
             add(gate, Source.FIELD, slot_of(found[0]), found[0], found[1], band,
-            arms=found[0] in context_only)
+            arms=found[0] in context_only, context=True)
     limit = math.atan(0.01 * g.grade_pct)
     pitch = -1
     if pitch_field is not None:
@@ -127,7 +128,7 @@ def build_checks(config: ServiceConfig, ctx: ContextTables, slot_of, stale_s, pi
     found = ctx.field("VDS_CONTEXT", "Altitude")
     if found is not None:  # the altitude's grade, while the pitch has never been valid
         add(Gate.GRADE, Source.ALTITUDE, slot_of(found[0]), found[0], found[1],
-            (g.grade_distance_m, 0.01 * g.grade_pct))
+            (g.grade_distance_m, 0.01 * g.grade_pct), context=True)
         if out and out[-1]["source"] == Source.ALTITUDE:
             # a verdict per grade_distance_m: one holds until the next, which takes that
             # distance at the lowest speed the estimators use
@@ -159,13 +160,15 @@ def balance_record(prm: np.ndarray, out: np.ndarray) -> None:
 
 
 def gate_summary(checks: np.ndarray) -> dict[str, dict[str, float]]:
-    """Per gate: its checks, how many of their frames carried a valid value, how many times
-    it held; a gate with no valid value is blind."""
+    """Per gate: its checks, how many of their frames carried a valid value (``context``:
+    of the context DBC's signals), how many times it held; a gate with no valid value is
+    blind."""
     out = {}
     for gate in Gate:
         rows = checks[checks["gate"] == gate]
         out[gate.name.lower()] = {"checks": int(rows.shape[0]),
                                   "valid": float(rows["valid"].sum()),
+                                  "context": float(rows["valid"][rows["context"]].sum()),
                                   "held": float(rows["held"].sum()),
                                   "blind": bool(rows.shape[0] == 0
                                                 or rows["valid"].sum() == 0)}

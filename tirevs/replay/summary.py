@@ -114,7 +114,7 @@ class ReplaySummary:
                         if self.out_of_order else "")
                      + (f"; {self.rate_limited} frames held back by the rate limit"
                         if self.rate_limited else ""))
-        if self.gates and any(not g["blind"] for g in self.gates.values()):
+        if any(g["context"] for g in self.gates.values()):  # the bus has context messages
             lines.append(gate_text(self.gates))
         for t, wheel, level in self.warning_events:
             lines.append(f"    +{t - self.first_s:.3f} s {wheel}: {level_name(level)}")
