@@ -293,4 +293,6 @@ def test_replay_summary_lists_seen_and_blind_gates(drive, tmp_path):
                           str(config().source), "-o", str(tmp_path)], capture_output=True,
                          text=True, timeout=120, check=True).stdout
     line = [x for x in out.splitlines() if x.strip().startswith("gates:")]
-    assert line and "seen brake" in line[0] and "shift" in line[0].split("blind")[1]
+    seen, blind = line[0].split("blind")
+    assert "brake" in seen and "abs" in seen  # EBC1's ABS: the context frames reach it
+    assert "shift" in blind and "retarder" in blind

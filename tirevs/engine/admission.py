@@ -307,6 +307,12 @@ class Admission:
         if math.isfinite(c["t_gear"]):
             c["t_gear"] = -math.inf
         c["last_t"] = t_s
+        # the gates' times were on the old clock: nothing held, no window open
+        checks = self.state.checks
+        checks["on"] = False
+        checks["until"] = -math.inf
+        checks["t_prev"] = math.nan
+        c["held_until"] = c["t_friction"] = -math.inf
 
     def log_sender_change(self, t_s: float) -> None:
         """A log line (at most one per SENDER_LOG_PERIOD_S of bus time) when an input PGN

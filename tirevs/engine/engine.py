@@ -307,9 +307,12 @@ class Engine:
         return self.inputs.stale_s[pgn]
 
     def can_filters(self) -> list[dict]:
-        """Kernel receive filters: the input PGNs from any sender, address claims and
-        requests when the node claims its address, TPRS to our address or to global."""
-        return list(self.codec.can_filters()) + self.publisher.claim_filters() \
+        """Kernel receive filters: the input PGNs from any sender, the context-only PGNs the
+        engine has slots for (EEC3, EBC1, ETC1, ERC1), address claims and requests when the
+        node claims its address, TPRS to our address or to global."""
+        return list(self.codec.can_filters()) + [
+            {"can_id": pgn << 8, "can_mask": PGN_ID_MASK, "extended": True}
+            for pgn in self.inputs.gate_slot_of] + self.publisher.claim_filters() \
             + self.resets.filters()
 
     # ------------------------------------------------------------------ checkpoints
