@@ -212,8 +212,8 @@ class Admission:
         state.wheels["gates"] = gating.wheel_gates(config)
         truck = config.truck_params()
         quarter = [w for w in config.wheels if w.driven]
-        if quarter:
-            gating.balance_record(quarter[0].params(truck).to_array(), state.balance[0])
+        for j in np.flatnonzero(state.checks["source"] == gates.Source.BALANCE):
+            gating.balance_record(quarter[0].params(truck).to_array(), state.checks[j])
 
     def gate_holding(self, index: int, t_s: float) -> int:
         """The gate (the int of a :class:`~tirevs.engine.gates.Gate`) holding wheel

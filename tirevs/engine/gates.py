@@ -64,13 +64,14 @@ CHECK = np.dtype([
     ("t0", np.float64), ("x0", np.float64), ("acc", np.float64), ("t_prev", np.float64),
     ("n", np.float64), ("st", np.float64), ("sv", np.float64), ("stv", np.float64),
     ("stt", np.float64),                        # BALANCE: the least-squares slope's sums
+    # BALANCE: its truck: 1/M, 1/R, drag, F_z C_rr's static and speed terms
+    ("inv_m", np.float64), ("inv_r", np.float64), ("drag", np.float64),
+    ("frr_s", np.float64), ("frr_v", np.float64),
 ])
 #: the time constant [s] of the speed a held quarter car follows: the EKF's own estimate
 #: averages the reference's noise over about a second at the paper's gains
 HOLD_SPEED_TAU_S = 1.0
-#: the torque balance's truck (one record): 1/M, 1/R, drag, F_z C_rr static and speed terms
-BALANCE = np.dtype([("inv_m", np.float64), ("inv_r", np.float64), ("drag", np.float64),
-                    ("frr_s", np.float64), ("frr_v", np.float64)])
+
 
 
 def new_checks(n: int) -> np.ndarray:
@@ -116,7 +117,7 @@ def _sample(c, t, v):
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def _balance(c, bal, clock, t, v):
+def _balance(c, clock, t, v):
     """The torque balance over windows of ``c.lo`` s: the measured dv/dt (the least-squares
     slope of the speed samples: the end points alone would carry their noise) against the
     mean of the quarter car's ``(u / R - F_d - F_rr) / (M + J / R^2)`` with the bus's
@@ -126,7 +127,7 @@ def _balance(c, bal, clock, t, v):
     if math.isnan(u) or not 0.0 <= dt <= 1.0:  # no torque, a gap, the first sample
         _restart(c, t, v)
         return
-    a = (u * bal.inv_r - bal.drag * v * abs(v) - bal.frr_s - bal.frr_v * v * v) * bal.inv_m
+    a = (u * c.inv_r - c.drag * v * abs(v) - c.frr_s - c.frr_v * v * v) * c.inv_m
     c.acc += a * dt
     c.t_prev = t
     _sample(c, t, v)
@@ -156,7 +157,7 @@ def _altitude(c, clock, t, alt):
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def on_frame(state, bal, k_slot, t, payload, speed, gear_before):
+def on_frame(state, k_slot, t, payload, speed, gear_before):
     """The checks of an admitted frame of slot ``k_slot`` (``speed``: it carried the speed
     reference; ``gear_before``: ETC2's ratio before it, nan when not ETC2). Updates
     ``clock.held_until``."""
@@ -192,7 +193,7 @@ def on_frame(state, bal, k_slot, t, payload, speed, gear_before):
         elif src == Source.BALANCE and speed:
             c.seen += 1.0
             c.valid += 1.0
-            _balance(c, bal[0], clock, t, clock.v)
+            _balance(c, clock, t, clock.v)
             changed = True
         elif src == Source.GEAR_CHANGE and not math.isnan(gear_before):
             c.seen += 1.0

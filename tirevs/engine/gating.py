@@ -146,7 +146,7 @@ def build_checks(config: ServiceConfig, ctx: ContextTables, slot_of, stale_s, pi
 
 
 def balance_record(prm: np.ndarray, out: np.ndarray) -> None:
-    """The torque balance's truck (``gates.BALANCE``) from a quarter car's packed parameters:
+    """The torque balance's truck (its check's fields) from a quarter car's packed parameters:
     1/(M + J/R_l^2) (the wheel's inertia turns with the vehicle), 1/R_l, the drag coefficient and F_z C_rr's static and speed terms at the nominal
     pressure and the reference temperature (eq. (5) without its temperature term: 30 degC
     off moves it by about 0.004 m/s^2, a tenth of the threshold)."""

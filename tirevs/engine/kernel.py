@@ -146,7 +146,7 @@ COUNTS = np.dtype([(name, np.int64) for name in (
 # rebuild the structures inside.
 
 #: the per-frame state
-KernelState = namedtuple("KernelState", "clock slots fields wheels counts checks balance")
+KernelState = namedtuple("KernelState", "clock slots fields wheels counts checks")
 #: the wheels' estimators, a row per wheel: its estimator (the int of a :class:`Kind`), its
 #: state, its truck's parameters and its gains (rows padded to the longest), and the
 #: measurements of the current frame (rows v, omega, u; column = wheel; nan = none)
@@ -175,8 +175,7 @@ def new_state(n_slots: int, n_fields: int, n_wheels: int, n_checks: int = 0) -> 
     wheels["t_omega"] = -np.inf
     wheels["v_scale"] = 1.0
     return KernelState(clock, slots, np.zeros((n_slots, n_fields), dtype=FIELD), wheels,
-                       np.zeros(1, dtype=COUNTS), gates.new_checks(n_checks),
-                       np.zeros(1, dtype=gates.BALANCE))
+                       np.zeros(1, dtype=COUNTS), gates.new_checks(n_checks))
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
@@ -379,7 +378,7 @@ def _route(state, meas, k_slot, t, payload):
                 clock.gear = x
                 clock.t_gear = t
     if state.slots[k_slot].checks > 0:
-        gates.on_frame(state, state.balance, k_slot, t, payload, role == Role.SPEED,
+        gates.on_frame(state, k_slot, t, payload, role == Role.SPEED,
                        gear_before)
     return step
 
@@ -456,11 +455,11 @@ def _ingest(bank, state, frames, k0, poll_at, idle_s):
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def ingest(kinds, states, params, gains, meas, active, clock, slots, fields, wheels, counts,
-           checks, balance, t, arbitration_id, length, payload, k0, poll_at, idle_s):
+           checks, t, arbitration_id, length, payload, k0, poll_at, idle_s):
     """:func:`_ingest`: process ordinary 29-bit data frames from ``k0``; ``(k, why)``, why
     the int of a :class:`Stop` (boxing an enum member costs a microsecond a call)."""
     k, why = _ingest(Bank(kinds, states, params, gains, meas, active),
-                     KernelState(clock, slots, fields, wheels, counts, checks, balance),
+                     KernelState(clock, slots, fields, wheels, counts, checks),
                      Frames(t, arbitration_id, length, payload), k0, poll_at, idle_s)
     return k, why.value
 
@@ -472,31 +471,30 @@ def step_rows(kinds, states, params, gains, meas, active, t):
 
 
 @njit(cache=True)
-def admit(clock, slots, fields, wheels, counts, checks, balance, k_slot, arb, t, payload,
-          length):
+def admit(clock, slots, fields, wheels, counts, checks, k_slot, arb, t, payload, length):
     """:func:`_admit` (the int of a :class:`Verdict`)."""
-    return _admit(KernelState(clock, slots, fields, wheels, counts, checks, balance), k_slot, arb, t, payload,
-                  length).value
+    return _admit(KernelState(clock, slots, fields, wheels, counts, checks), k_slot, arb, t,
+                  payload, length).value
 
 
 @njit(cache=True)
-def count_na(clock, slots, fields, wheels, counts, checks, balance, k_slot, payload):
+def count_na(clock, slots, fields, wheels, counts, checks, k_slot, payload):
     """:func:`_count_na`."""
-    return _count_na(KernelState(clock, slots, fields, wheels, counts, checks, balance),
+    return _count_na(KernelState(clock, slots, fields, wheels, counts, checks),
                      k_slot, payload)
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def route(clock, slots, fields, wheels, counts, checks, balance, meas, k_slot, t, payload):
+def route(clock, slots, fields, wheels, counts, checks, meas, k_slot, t, payload):
     """:func:`_route` (whether the wheels have a measurement to step with)."""
-    return _route(KernelState(clock, slots, fields, wheels, counts, checks, balance), meas,
+    return _route(KernelState(clock, slots, fields, wheels, counts, checks), meas,
                   k_slot, t, payload)
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def hold_rows(kinds, states, params, gains, meas, active, clock, slots, fields, wheels,
-              counts, checks, balance, t):
+              counts, checks, t):
     """:func:`gates.hold_rows` (the Python path's, before :func:`step_rows`)."""
     return gates.hold_rows(Bank(kinds, states, params, gains, meas, active),
-                           KernelState(clock, slots, fields, wheels, counts, checks, balance),
+                           KernelState(clock, slots, fields, wheels, counts, checks),
                            t, Kind.FREEROLL, Kind.EKF, Kind.SMO)
