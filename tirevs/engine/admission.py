@@ -120,7 +120,8 @@ class Admission:
         self.gate_slot_of = {c.pgn: n_usual + j for j, c in enumerate(ctx_slots)}
         for c in ctx_slots:
             self.stale_s.setdefault(c.pgn, mult * c.period_s)
-        checks = self._checks(config, ctx, codec)
+        checks = self._checks(config, ctx, codec, {
+            self.gate_slot_of[c.pgn]: c.role for c in ctx_slots})
         self.state = kernel.new_state(n_usual + len(ctx_slots),
                                       max(len(f) for _, f in [*tables.values(), *(
                                           (0, c.fields) for c in ctx_slots)]),
@@ -171,7 +172,8 @@ class Admission:
         self.sender_changes_logged = 0
         self._sender_logged_at = -math.inf
 
-    def _checks(self, config: ServiceConfig, ctx: ContextTables, codec: Codec) -> list[dict]:
+    def _checks(self, config: ServiceConfig, ctx: ContextTables, codec: Codec,
+                ctx_roles: dict[int, int]) -> list[dict]:
         """The gates' checks (:func:`tirevs.engine.gating.build_checks`)."""
         def slot_of(pgn: int) -> int:
             return self.slot_of.get(pgn, self.gate_slot_of.get(pgn, -1))
@@ -187,7 +189,8 @@ class Admission:
         return gating.build_checks(config, ctx, slot_of, self.stale_s.__getitem__, pitch,
                                    kernel_slot(self.v_pgn, Role.SPEED), self.v_pgn,
                                    kernel_slot(PGN_ETC2, Role.GEAR), quarter,
-                                   frozenset(self.gate_slot_of))
+                                   frozenset(pgn for pgn, k in self.gate_slot_of.items()
+                                             if ctx_roles[k] == Role.GATE))
 
     def _init_gates(self, config: ServiceConfig, ctx_slots, checks: list[dict]) -> None:
         """The context slots, the checks, the wheels' gates and the torque balance's truck."""

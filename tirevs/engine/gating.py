@@ -134,6 +134,8 @@ def build_checks(config: ServiceConfig, ctx: ContextTables, slot_of, stale_s, pi
             # distance at the lowest speed the estimators use
             out[-1].update(other=pitch, stale_s=out[-1]["stale_s"]
                            + g.grade_distance_m / g.min_speed_mps)
+    if not context_only:  # nothing could arm the derived gates: leave them out
+        return out
     add(Gate.LOW_SPEED, Source.LOW_SPEED, v_slot, v_pgn, band=(g.min_speed_mps, math.inf))
     add(Gate.GEAR_CHANGE, Source.GEAR_CHANGE, gear_slot, -1,
         band=(-math.inf, g.gear_change_fraction))
