@@ -149,7 +149,8 @@ def _sim_config(truck: str, a_r: float) -> dict | None:
         return None
     data = yaml.safe_load(path.read_text())
     base = path.parent
-    data["dbc"] = {k: [str((base / p).resolve()) for p in v] for k, v in data["dbc"].items()}
+    data["dbc"] = {k: [str((base / p).resolve()) for p in v] for k, v in
+                   {"context": ["../dbc/tirevs-context.dbc"], **data["dbc"]}.items()}
     data["truck"] = str((base / data.get("truck", "paper-truck.yaml")).resolve())
     for w in data["wheels"]:
         w.setdefault("truck_overrides", {})["radius_pressure_pct_per_pct"] = a_r

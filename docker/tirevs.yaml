@@ -15,6 +15,7 @@ bus:
 dbc:
   inputs: [/usr/local/share/tirevs/dbc/tirevs-inputs.dbc]
   outputs: [/usr/local/share/tirevs/dbc/tirevs-outputs.dbc]
+  context: [/usr/local/share/tirevs/dbc/tirevs-context.dbc]
 truck: /usr/local/share/tirevs/configs/paper-truck.yaml
 speed_reference: CCVS1.vehicle_speed_mps
 torque:

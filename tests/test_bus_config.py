@@ -52,7 +52,8 @@ def config_file(tmp_path: Path, bus: dict | None) -> Path:
     if bus is not None:
         data["bus"] = bus
     base = CONFIG.parent
-    data["dbc"] = {k: [str((base / p).resolve()) for p in v] for k, v in data["dbc"].items()}
+    data["dbc"] = {k: [str((base / p).resolve()) for p in v] for k, v in
+                   {"context": ["../dbc/tirevs-context.dbc"], **data["dbc"]}.items()}
     data["truck"] = str(base / data["truck"])
     path = tmp_path / "tirevs.yaml"
     path.write_text(yaml.safe_dump(data), encoding="utf-8")

@@ -377,7 +377,7 @@ def test_a_killed_daemon_is_unhealthy(tmp_path, channel):
     path = tmp_path / "status.json"
     data = yaml.safe_load(CONFIG.read_text())
     data["dbc"] = {k: [str((CONFIG.parent / p).resolve()) for p in v]
-                   for k, v in data["dbc"].items()}
+                   for k, v in {"context": ["../dbc/tirevs-context.dbc"], **data["dbc"]}.items()}
     data["truck"] = str(CONFIG.parent / data["truck"])
     data["service"].update(status_file=str(path), status_period_s=0.1)
     cfg = tmp_path / "tirevs.yaml"

@@ -246,7 +246,7 @@ def test_a_replayed_log_with_tprs_gives_the_daemons_answers(tmp_path, config):
     cfg_path = tmp_path / "tirevs.yaml"
     data = yaml.safe_load(CONFIG.read_text())
     data["dbc"] = {k: [str((CONFIG.parent / p).resolve()) for p in v]
-                   for k, v in data["dbc"].items()}
+                   for k, v in {"context": ["../dbc/tirevs-context.dbc"], **data["dbc"]}.items()}
     data["truck"] = str(CONFIG.parent / data["truck"])
     data["calibration"] = {"enabled": True, "reset_sources": [CLUSTER]}
     cfg_path.write_text(yaml.safe_dump(data))
