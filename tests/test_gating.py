@@ -12,7 +12,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from conftest import PAPER_SCENARIO
 from framegen import CCVS1, frames_from_sim
 from gatekit import (
     EBC1,
@@ -38,7 +37,7 @@ from tirevs.engine.gating import gate_text
 from tirevs.engine.report import Reason
 from tirevs.errors import ConfigError
 from tirevs.j1939.context import ContextTables
-from tirevs.sim import simulate
+from tirevs.sim import PAPER_SCENARIO, simulate
 from tirevs.sim.scenario import load_scenario
 from tirevs.sim.vehicle_context import ContextCodec
 
