@@ -217,6 +217,10 @@ def test_blind_gates_are_reported(drive):
     assert gates["shift"]["blind"] and gates["retarder"]["blind"]
     text = gate_text(gates)
     assert "blind" in text and "shift" in text.split("blind")[1]
+    # tirevs health prints the same line from the status file's health document
+    from tirevs.daemon.health import gate_lines
+    assert gate_lines({"health": {"gates": gates}}) == [text]
+    assert gate_lines({"health": {}}) == []
     _, eng = replay(config(gating={"enabled": False}), frames)
     assert eng.gate_summary() == {}
 

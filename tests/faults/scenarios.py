@@ -635,7 +635,8 @@ def _config_file(path: Path, channel: str, **changes) -> Path:
 
     doc = yaml.safe_load((ROOT / "configs" / "paper-truck-virtual.yaml").read_text())
     doc["dbc"] = {"inputs": [str(ROOT / "dbc" / "tirevs-inputs.dbc")],
-                  "outputs": [str(ROOT / "dbc" / "tirevs-outputs.dbc")]}
+                  "outputs": [str(ROOT / "dbc" / "tirevs-outputs.dbc")],
+                  "context": [str(ROOT / "dbc" / "tirevs-context.dbc")]}
     doc["truck"] = str(ROOT / "configs" / "paper-truck.yaml")
     doc["bus"] = {"interface": "virtual", "channel": channel,
                   "kwargs": {"preserve_timestamps": True}}
