@@ -149,7 +149,8 @@ def _sim_config(truck: str, a_r: float) -> dict | None:
         return None
     data = yaml.safe_load(path.read_text())
     base = path.parent
-    data["dbc"] = {k: [str((base / p).resolve()) for p in v] for k, v in data["dbc"].items()}
+    data["dbc"] = {k: [str((base / p).resolve()) for p in v] for k, v in
+                   {"context": ["../dbc/tirevs-context.dbc"], **data["dbc"]}.items()}
     data["truck"] = str((base / data.get("truck", "paper-truck.yaml")).resolve())
     for w in data["wheels"]:
         w.setdefault("truck_overrides", {})["radius_pressure_pct_per_pct"] = a_r
@@ -169,7 +170,8 @@ def service_config(truck: str, layout: VehicleLayout, a_r: float, reference: str
         data = _own_config(truck, layout, a_r, ambient_degc, folder)
         kind = "driven wheel ends"
     data["dbc"] = {"inputs": [str(DBC / "tirevs-inputs.dbc")],
-                   "outputs": [str(DBC / "tirevs-outputs.dbc")]}
+                   "outputs": [str(DBC / "tirevs-outputs.dbc")],
+                   "context": [str(DBC / "tirevs-context.dbc")]}
     data["speed_reference"] = reference
     # the estimators' ambient is the drive's (a truck measures it: AMB, SPN 171)
     data.setdefault("estimator", {})["ambient_temperature_degc"] = ambient_degc

@@ -23,6 +23,7 @@ from tirevs.engine import kernel
 from tirevs.engine.admission import GAP_RESEED_S, POLL_CLOCK_BACK_S, Admission
 from tirevs.engine.calibration import Calibration
 from tirevs.engine.checkpoint import WheelCheckpoint, capture, fingerprint, seed
+from tirevs.engine.gating import gate_summary
 from tirevs.engine.kernel import Role, Stop
 from tirevs.engine.publisher import Publisher
 from tirevs.engine.reftorque import ReferenceTorque
@@ -31,6 +32,7 @@ from tirevs.engine.resets import TPRS_PF, Origin, Refusal, ResetRequests
 from tirevs.engine.stats import EngineStats
 from tirevs.engine.wheels import EVENT_LOG_PERIOD_S, WheelSet
 from tirevs.j1939.codec import Codec, InputFrame, Rejected
+from tirevs.j1939.context import ContextTables
 from tirevs.j1939.ids import INPUT_PGNS, PGN_ID_MASK
 from tirevs.ratelimit import RateLimitedLog
 
@@ -65,7 +67,9 @@ class Engine:
         self.params = config.truck_params()
         self.inputs = Admission(config, self.codec,
                                 [(w.speed_signal, w.brake_radius_m) for w in config.wheels],
-                                [w.source_address for w in config.wheels])
+                                [w.source_address for w in config.wheels],
+                                ContextTables.from_files(
+                                    [config.resolve(p) for p in config.dbc.context]))
         self.stats = EngineStats(self.inputs.state.counts[0])
         #: the reference torque the wheel torque is scaled by (EC1 over BAM, or the config)
         self.reference = ReferenceTorque(config, self.inputs)
@@ -296,15 +300,25 @@ class Engine:
         stale)`` (see :meth:`Admission.presence`)."""
         return self.inputs.presence()
 
+    def gate_summary(self) -> dict[str, dict[str, float]]:
+        """Per gate: its checks, valid values, holds, and whether it is blind
+        (:func:`tirevs.engine.gating.gate_summary`); empty with gating off."""
+        if not self.config.gating.enabled:
+            return {}
+        return gate_summary(self.inputs.state.checks)
+
     def stale_time_s(self, pgn: int) -> float:
         """The stale time of input ``pgn`` [s]."""
         return self.inputs.stale_s[pgn]
 
     def can_filters(self) -> list[dict]:
-        """Kernel receive filters: the input PGNs from any sender, address claims and
-        requests when the node claims its address, TPRS to our address or to global, the
-        BAM frames (EC1) when a ``dbc.context`` file defines EC1."""
-        return list(self.codec.can_filters()) + self.publisher.claim_filters() \
+        """Kernel receive filters: the input PGNs from any sender, the context-only PGNs the
+        engine has slots for (EEC3, EBC1, ETC1, ERC1), address claims and requests when the
+        node claims its address, TPRS to our address or to global, the BAM frames (EC1) when
+        a ``dbc.context`` file defines EC1."""
+        return list(self.codec.can_filters()) + [
+            {"can_id": pgn << 8, "can_mask": PGN_ID_MASK, "extended": True}
+            for pgn in self.inputs.gate_slot_of] + self.publisher.claim_filters() \
             + self.resets.filters() + self.reference.filters()
 
     # ------------------------------------------------------------------ checkpoints

@@ -163,7 +163,7 @@ class Publisher:
         whether the warning level changed."""
         reason = self.wheels.reason(wh, now_s)
         e = raw = wh.est.estimate()
-        valid = reason is Reason.OK and e.valid
+        valid = (reason is Reason.OK or reason.held) and e.valid
         changed = False
         if valid:
             sd = standard_deviations(wh.est, e, wh.prm)

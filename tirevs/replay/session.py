@@ -383,7 +383,8 @@ class LogReplay:
             has_inputs=any(p.used and p.frames for p in inputs), warnings=tuple(warnings),
             elapsed_s=elapsed, read_to_end=not reader.stopped_early,
             reference_torque=self.engine.reference.describe(t0),
-            available_rows=dict(zip(NAMES, self.available, strict=True)))
+            available_rows=dict(zip(NAMES, self.available, strict=True)),
+            gates=self.engine.gate_summary())
 
 
 def _unopened(text: str) -> object:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from tirevs.engine.gating import gate_text
 from tirevs.engine.warning import level_name
 
 __all__ = ["InputPresence", "ReplaySummary", "input_presence"]
@@ -75,6 +76,8 @@ class ReplaySummary:
     reference_torque: str = ""
     #: per quantity (tirevs.engine.report.NAMES): the estimate rows in which it is available
     available_rows: dict[str, int] = dataclasses.field(default_factory=dict)
+    #: per gate: seen or blind, how often it held (tirevs.engine.gating.gate_summary)
+    gates: dict = dataclasses.field(default_factory=dict)
 
     @property
     def span_s(self) -> float:
@@ -122,6 +125,8 @@ class ReplaySummary:
             share = ", ".join(f"{q} {100.0 * n / self.estimates_written:.1f} %"
                               for q, n in self.available_rows.items())
             lines.append(f"  available: {share} of the estimate rows")
+        if any(g["context"] for g in self.gates.values()):  # the bus has context messages
+            lines.append(gate_text(self.gates))
         for t, wheel, level in self.warning_events:
             lines.append(f"    +{t - self.first_s:.3f} s {wheel}: {level_name(level)}")
         wrote = [self.csv_path, self.log_path] + ([self.plot_path] if self.plot_path else [])
