@@ -92,7 +92,8 @@ def merged(*streams):
 
 def replay(cfg, frames, every_s=0.1, location=0x10):
     """Feed the frames; per ``every_s`` the report of wheel ``location``: arrays t, reason
-    (str), valid, temperature, pressure [kPa]; and the engine."""
+    (str), valid, the estimator's own (unchecked) temperature and pressure [kPa]; and the
+    engine."""
     eng = Engine(cfg)
     rows = []
     nxt = every_s
@@ -100,8 +101,8 @@ def replay(cfg, frames, every_s=0.1, location=0x10):
         while t >= nxt:
             for r in eng.report(nxt):
                 if r.location == location:
-                    rows.append((nxt, str(r.reason), r.valid, r.estimate.temperature_degc,
-                                 r.estimate.pressure_pa / 1000.0))
+                    rows.append((nxt, str(r.reason), r.valid, r.raw.temperature_degc,
+                                 r.raw.pressure_pa / 1000.0))
             nxt += every_s
         eng.on_frame(arb, data, t)
         eng.poll(t)

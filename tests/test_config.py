@@ -64,6 +64,9 @@ def test_missing_files_and_an_unknown_estimator_are_reported_together(tmp_path):
     msg = config_error(tmp_path, "estimator: {name: kalman}\ntruck: none.yaml\n"
                        "dbc: {inputs: [none.dbc], outputs: [none-out.dbc]}\n")
     keys = [p.split(": ", 1)[0] for p in msg.split("; ")]
-    assert keys == ["estimator.name", "dbc.inputs[0]", "dbc.outputs[0]", "dbc.context[0]",
-                    "truck"]
+    # (the default dbc.context falls back to the package's copy where ../dbc is not beside
+    # the config: it is no error here; a named context file that is missing is)
+    assert keys == ["estimator.name", "dbc.inputs[0]", "dbc.outputs[0]", "truck"]
+    ctx = config_error(tmp_path, "dbc: {context: [none-context.dbc]}\n")
+    assert f"dbc.context[0]: no such file {tmp_path / 'none-context.dbc'}" in ctx.split("; ")
     assert f"truck: no such file {tmp_path / 'none.yaml'}" in msg

@@ -201,14 +201,21 @@ def test_an_unrealistic_configuration_publishes_no_number_out_of_bounds(realdriv
     inside the physical bounds, in the CSV and on the wire, and pressure and radius do not
     wait for the temperature the model cannot give."""
     tmp, log = realdrive
-    [s] = replay(load_service_config(UNREALISTIC), [log], out_dir=tmp / "out", jobs=1)
+    config = load_service_config(UNREALISTIC)
+    r_l = config.truck_params().loaded_radius_m
+    # without the gates the estimator leaves the bounds on this drive (braking, shifts): the
+    # checks have work to do, and nothing out of bounds is published
+    ungated = dataclasses.replace(config, gating=dataclasses.replace(config.gating,
+                                                                     enabled=False))
+    [s] = replay(ungated, [log], out_dir=tmp / "ungated", jobs=1)
     rows = _rows(s.csv_path)
-    _assert_no_number_out_of_bounds(rows, r_l=load_service_config(UNREALISTIC).truck_params()
-                                    .loaded_radius_m)
-    valid = [r for r in rows if r["valid"] == "1"]
-    reasons = {r["temperature_reason"] for r in valid}
-    # the estimator does leave the bounds on this drive: the checks had work to do
+    _assert_no_number_out_of_bounds(rows, r_l=r_l)
+    reasons = {r["temperature_reason"] for r in rows if r["valid"] == "1"}
     assert Reason.OUT_OF_BOUNDS.value in reasons
+    # with them (the default), the same
+    [s] = replay(config, [log], out_dir=tmp / "out", jobs=1)
+    rows = _rows(s.csv_path)
+    _assert_no_number_out_of_bounds(rows, r_l=r_l)
     # pressure and radius are published without the temperature (none is available here)
     share = {q: sum(r[f"{q}_available"] == "1" for r in rows) / len(rows) for q in NAMES}
     assert share["temperature"] == 0.0

@@ -525,8 +525,7 @@ def load_service_config(path: str | Path) -> ServiceConfig:
         make_estimator("freeroll", gains=cfg.estimator.freeroll_gains)
     except (TypeError, ValueError) as exc:
         errors.add("estimator.freeroll_gains", str(exc))
-    for group, names in (("inputs", cfg.dbc.inputs), ("outputs", cfg.dbc.outputs),
-                         ("context", cfg.dbc.context)):
+    for group, names in (("inputs", cfg.dbc.inputs), ("outputs", cfg.dbc.outputs)):
         for i, name in enumerate(names):
             if not cfg.resolve(name).is_file():
                 errors.add(f"dbc.{group}[{i}]", f"no such file {cfg.resolve(name)}")

@@ -68,8 +68,7 @@ class Engine:
         self.inputs = Admission(config, self.codec,
                                 [(w.speed_signal, w.brake_radius_m) for w in config.wheels],
                                 [w.source_address for w in config.wheels],
-                                ContextTables.from_files(
-                                    [config.resolve(p) for p in config.dbc.context]))
+                                ContextTables.from_files(config.context_paths()))
         self.stats = EngineStats(self.inputs.state.counts[0])
         #: the reference torque the wheel torque is scaled by (EC1 over BAM, or the config)
         self.reference = ReferenceTorque(config, self.inputs)
