@@ -283,24 +283,27 @@ def _truth(path):
 
 @pytest.fixture(scope="module")
 def paper_drive(tmp_path_factory):
-    """50 s of the paper's drive on the bus, simulated."""
+    """240 s of the paper's drive on the bus, simulated (the EKF's temperature covariance
+    falls below its limit after about 120 s)."""
     tmp = tmp_path_factory.mktemp("paper")
     sc = dataclasses.replace(load_scenario(CONFIG_DIR / "scenarios" / "paper-bus.yaml"),
-                             duration_s=50.0)
+                             duration_s=240.0)
     log = tmp / "drive.log"
     run_simulation(load_service_config(CONFIG_DIR / "paper-truck-virtual.yaml"), sc,
                    log_path=log, truth_path=tmp / "truth.csv", background=False)
     return tmp, log
 
 
-@pytest.mark.parametrize("factor", [0.8, 1.2])
+@pytest.mark.parametrize("factor", [0.8, 1.0, 1.2])
 def test_a_truck_20_percent_off_publishes_within_tolerance_or_not_at_all(
         factor, paper_drive, tmp_path):
     """The paper's drive (the EKF: temperature and C_rr from the torque) replayed with the
     truck's parameters 20 % off: every available temperature within 5 % of the truth,
     every available C_rr within 10 %; pressure and radius available nearly throughout.
-    (The EKF's own temperature covariance stays above its limit for the whole 50 s: none
-    is published; before the checks the rows reached -60 and 150 degC marked valid.)"""
+    With the parameters 20 % off none is published (measured: out of bounds, uncertain,
+    inconsistent with the thermal model; before the checks the rows reached -60 and 150
+    degC marked valid); with the right ones about half the rows are (the checks do not
+    blank a temperature the estimator has right: measured 48 %, within 1.8 %)."""
     sim_dir, log = paper_drive
     cfg = load_service_config(_scaled_config(tmp_path, "paper-truck-virtual.yaml", factor))
     [s] = replay(cfg, [log], out_dir=tmp_path / "out", jobs=1)
@@ -317,3 +320,7 @@ def test_a_truck_20_percent_off_publishes_within_tolerance_or_not_at_all(
     for q in ("pressure", "radius"):
         share = sum(r[f"{q}_available"] == "1" for r in rows) / len(rows)
         assert share > 0.9, (q, share)
+    if factor == 1.0:
+        for q in ("temperature", "crr"):
+            share = sum(r[f"{q}_available"] == "1" for r in rows) / len(rows)
+            assert share > 0.3, (q, share)
