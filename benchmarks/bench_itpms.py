@@ -207,7 +207,7 @@ class WheelResult:
     e_p: float              #: metric (19), pressure, cruise after learning [%]
     e_r: float              #: radius [%]
     e_t: float              #: temperature [%]
-    available: float        #: share of the estimates valid after learning [%]
+    available: float        #: share of the estimates with a pressure after learning [%]
     true_loss_s: float      #: when the true loss of the wheel end passed LOSS (nan: never)
     warned_s: float         #: first warning at or after the event began (nan: none)
     false_warnings: int     #: warnings raised without an event on this wheel (before it)
@@ -227,10 +227,17 @@ class DriveResult:
     extra: object = None
 
 
+#: per-quantity availability columns of the estimates CSV (a tree without them: ``valid``)
+AVAILABLE = {"pressure_kpa": "pressure_available", "temperature_degc": "temperature_available",
+             "radius_m": "radius_available"}
+
+
 def _read(csv: Path, truth: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
+    header = pd.read_csv(csv, nrows=0).columns
     est = pd.read_csv(csv, usecols=["timestamp", "tire_location", "valid", "reason",
                                     "pressure_kpa", "temperature_degc", "radius_m",
-                                    "warning_code"])
+                                    "warning_code",
+                                    *(c for c in AVAILABLE.values() if c in header)])
     tr = pd.read_csv(truth, usecols=["timestamp", "tire_location", "temperature_degc",
                                      "pressure_kpa", "wheel_radius_m"])
     est["t"] = est["timestamp"] - DEFAULT_EPOCH_S
@@ -308,15 +315,20 @@ def evaluate(est: pd.DataFrame, tr: pd.DataFrame, config: ServiceConfig, layout:
         learned = learned_at(w)
         after = t >= learned if math.isfinite(learned) else np.zeros(t.shape, dtype=bool)
         valid = w["valid"].to_numpy() == 1
+        published = w[AVAILABLE["pressure_kpa"]].to_numpy() == 1 \
+            if AVAILABLE["pressure_kpa"] in w else valid
         kind, start = _event_of(scenario, layout, end)
         # cruise errors before any loss on this wheel (a loss changes what is measured)
         m = after & valid & cruise_mask(t, points) & (t < start)
 
         def err(col: str, key: str) -> float:
-            if not m.any():
+            # over the rows where the quantity is published (a quantity the plausibility
+            # checks withhold is not an error of the estimate: its share is reported apart)
+            mq = m & (w[AVAILABLE[col]].to_numpy() == 1) if AVAILABLE[col] in w else m
+            if not mq.any():
                 return math.nan
-            return float(100.0 * relative_error(truth[key][k[m]],
-                                                w[col].to_numpy()[m]).mean())
+            return float(100.0 * relative_error(truth[key][k[mq]],
+                                                w[col].to_numpy()[mq]).mean())
 
         codes = w["warning_code"].to_numpy()
         rises = t[_rises(codes)]
@@ -325,7 +337,7 @@ def evaluate(est: pd.DataFrame, tr: pd.DataFrame, config: ServiceConfig, layout:
             wc.name, wc.location, _end_kind(layout, end), kind, learned,
             err("pressure_kpa", "pressure"), err("radius_m", "radius"),
             err("temperature_degc", "temperature"),
-            float(100.0 * valid[after].mean()) if after.any() else 0.0,
+            float(100.0 * published[after].mean()) if after.any() else 0.0,
             float(truth["t"][passed[0]]) if passed.size else math.nan,
             float(rises[rises >= start][0]) if (rises >= start).any() else math.nan,
             int((rises < start).sum())))
@@ -391,7 +403,7 @@ def accuracy_table(drives: list[DriveResult]) -> str:
                          _f(w.available, ".1f"), str(w.false_warnings),
                          "ok" if w.e_p <= 1.0 else "FAIL"])
     return _table(["truck", "a_R", "wheel", "loc", "kind", "learned [s]", "e_P [%]",
-                   "e_R [%]", "e_T [%]", "valid [%]", "false warn", "e_P <= 1 %"], rows)
+                   "e_R [%]", "e_T [%]", "P published [%]", "false warn", "e_P <= 1 %"], rows)
 
 
 def detection_table(drives: list[DriveResult]) -> str:
