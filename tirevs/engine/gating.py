@@ -25,6 +25,12 @@ QUARTER_GATES = sum(1 << g for g in Gate)
 RADIUS_GATES = sum(1 << g for g in (Gate.BRAKE, Gate.CLUTCH, Gate.SHIFT, Gate.RETARDER,
                                     Gate.ABS, Gate.GEAR_CHANGE))
 FREE_GATES = (1 << Gate.BRAKE) | (1 << Gate.ABS)
+#: a wheel-based speed reference (CCVS1's, EBC2's front axle) is the speed of wheels that
+#: slip with what the driveline does: against it every wheel is held by every gate but the
+#: quarter car's torque balance (measured on the 4x2's real drive, a_R 0.3: cruise pressure
+#: error 3.6-4.7 % -> 1.6-3.0 %, pressure published 99 % -> 88 % of the time)
+WHEEL_BASED_GATES = sum(1 << g for g in Gate if g != Gate.TORQUE_BALANCE)
+WHEEL_BASED_REFERENCES = ("CCVS1.", "EBC2.")
 
 #: a switch (2-bit code) is on at 1; "driveline engaged" is on (holding) at 0
 _ON = (-math.inf, 0.5)
@@ -47,7 +53,10 @@ def wheel_gates(config: ServiceConfig) -> list[int]:
     if not config.gating.enabled:
         return [0] * len(config.wheels)
     radius = config.estimator.name == DRIVEN_RADIUS
-    return [FREE_GATES if not w.driven else RADIUS_GATES if radius else QUARTER_GATES
+    wheel_based = config.speed_reference.startswith(WHEEL_BASED_REFERENCES)
+    free, driven = (WHEEL_BASED_GATES, WHEEL_BASED_GATES) if wheel_based else \
+        (FREE_GATES, RADIUS_GATES)
+    return [free if not w.driven else driven if radius else QUARTER_GATES
             for w in config.wheels]
 
 
