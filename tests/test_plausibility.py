@@ -20,7 +20,7 @@ import yaml
 
 from tirevs import model
 from tirevs.config import CONFIG_DIR, load_service_config
-from tirevs.datatypes import Estimate
+from tirevs.datatypes import Estimate, Sample
 from tirevs.engine.plausibility import (
     CRR_BOUNDS,
     P_BOUNDS_KPA,
@@ -32,8 +32,10 @@ from tirevs.engine.plausibility import (
     T_BELOW_AMBIENT_DEGC,
     T_MAX_DEGC,
     Plausibility,
+    standard_deviations,
 )
 from tirevs.engine.report import NAMES, Reason, Status
+from tirevs.estimators import ALL_ESTIMATORS, InitialGuess, make_estimator
 from tirevs.logs import read_frames
 from tirevs.model import ModelParams
 from tirevs.model.params import I_RL
@@ -310,3 +312,23 @@ def test_a_truck_20_percent_off_publishes_within_tolerance_or_not_at_all(
     for q in ("pressure", "radius"):
         share = sum(r[f"{q}_available"] == "1" for r in rows) / len(rows)
         assert share > 0.9, (q, share)
+
+
+@pytest.mark.parametrize("name", sorted(ALL_ESTIMATORS))
+def test_the_compiled_standard_deviations_are_the_estimators_own(name):
+    """check_estimator reads the variances from the estimator's state row: they must be
+    what its methods give (standard_deviations), to the bit, with the same verdict."""
+    est = make_estimator(name, ModelParams(), t_ambient_degc=AMB)
+    est.reset(InitialGuess(14.0, 14.0 / 0.48, 20.0, 8.2))
+    fast, slow = _checks(), _checks()
+    rng = np.random.default_rng(3)
+    for k in range(1, 400):
+        t = 0.02 * k
+        e = est.update(Sample(t, 14.0 + 0.05 * rng.normal(), 14.0 / 0.48 + 0.1 * rng.normal(),
+                              800.0 + 50.0 * rng.normal()))
+        if k % 5 == 0:
+            q, sd_p = fast.check_estimator(t, e, est)
+            sd = standard_deviations(est, e, PRM)
+            assert [x == y or (math.isnan(x) and math.isnan(y))
+                    for x, y in zip((*fast.sd, sd_p), (*sd, sd[0]))] == [True] * 5
+            assert q == slow.check(t, e, sd)

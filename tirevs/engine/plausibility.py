@@ -2,19 +2,23 @@
 estimator's own uncertainty, each quantity on its own (docs/architecture.md "Honest
 outputs: per-quantity availability").
 
-Runs in Python once per published report (the estimate rate), never per frame.
+Runs once per published report (the estimate rate), never per frame: one compiled call
+(:func:`_check`) over the wheel's record (:data:`REC`) and its estimator's state row.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
-from bisect import bisect_right
 
 import numpy as np
+from numba import njit
 
 from tirevs import model
 from tirevs.datatypes import Estimate
 from tirevs.engine.report import ALL_OK, Quantities, Reason
+from tirevs.estimators import ekf, ekf_mass, freeroll
+from tirevs.estimators.base import Estimator, layout
 from tirevs.model.params import I_ALPHA, I_AR, I_BT, I_PNOM, I_RL
 
 #: the published temperature's range [degC]: not colder than the ambient less 10 degC (a
@@ -81,13 +85,52 @@ P_OVER_START = 0.10
 P_RATE_WINDOW_S = 2.0
 STEP_FALL_S = 15.0
 STEP_RISE_S = 5.0
-#: history entries out of the window dropped at once (a list's front is not a deque's)
-HISTORY_SLACK = 256
+#: the history's first capacity (entries); it doubles when the window holds more
+HISTORY_CAPACITY = 256
+
+#: a wheel's record: the twin, its time and the start's uncertainty, the start's temperature
+#: and pressure, the pressure's fast run (its start, its sign), the last verdict (a code,
+#: :func:`_code`), the configuration (ambient, the radius's limits, the estimator's kind),
+#: where the estimator's state row keeps its variances (-1: nowhere), the standard deviations
+#: of the last check, ``two`` (2.0: see :func:`_sq`), the history's first entry and length;
+#: then the history, (time, T [degC], P [kPa]) per entry
+REC = layout("PlausibilityRecord", [
+    ("twin", 1), ("t_twin", 1), ("start_sd", 1), ("t_start", 1), ("p_start", 1),
+    ("fast_since", 1), ("fast_sign", 1), ("last", 1), ("t_amb", 1), ("r_sd_max", 1),
+    ("r_lo", 1), ("r_hi", 1), ("open_loop", 1), ("observes_crr", 1), ("i_p_var", 1),
+    ("i_t_var", 1), ("i_tp_cov", 1), ("sd", 4), ("two", 1), ("h0", 1), ("n", 1),
+    ("scratch", 8)])
+#: the reasons a check gives, by their code in :func:`_check`'s verdict (3 bits each)
+REASONS = (Reason.OK, Reason.OUT_OF_BOUNDS, Reason.UNCERTAIN, Reason.TOO_FAST,
+           Reason.INCONSISTENT, Reason.NOT_OBSERVABLE)
+OK, OUT_OF_BOUNDS, UNCERTAIN, TOO_FAST, INCONSISTENT, NOT_OBSERVABLE = range(6)
+#: the Quantities of each verdict code (pressure, temperature << 3, radius << 6, crr << 9);
+#: code 0 is ALL_OK itself
+_QUANTITIES = tuple(
+    ALL_OK if not any(c) else Quantities(*(REASONS[k] for k in c)) if max(c) < 6 else None
+    for c in ((p, t, r, k) for k, r, t, p in itertools.product(range(8), repeat=4)))
+#: no state row: the standard deviations are the record's ``sd``
+_NO_ROW = np.empty(0)
+
+
+def _variance_layout(est: Estimator) -> tuple[int, int, int] | None:
+    """Where ``est``'s state row keeps the variances of P and T and their covariance (-1:
+    not kept), as its ``pressure_sd_bar``, ``temperature_sd_degc`` and ``covariance`` read
+    them; None for a kind not listed (its methods are asked)."""
+    kind = type(est)
+    if kind is ekf.ExtendedKalmanFilter or kind is ekf_mass.MassLearningEkf:
+        n, cov = (4, ekf.STATE.cov) if kind is ekf.ExtendedKalmanFilter else \
+            (ekf_mass.N, ekf_mass.STATE.cov)
+        return cov + 3 * n + 3, cov + 2 * n + 2, cov + 2 * n + 3
+    if kind is freeroll.FreeRollingEstimator:
+        return freeroll.STATE.p_var, -1, -1
+    return None
 
 
 class Plausibility:
     """One wheel's checks: the thermal model's twin of its temperature, the recent
-    published values for the rates, the pressure's fast run.
+    published values for the rates, the pressure's fast run, kept in one record
+    (:data:`REC`) for :func:`_check`.
 
     Parameters
     ----------
@@ -106,25 +149,32 @@ class Plausibility:
                  open_loop_temperature: bool, observes_crr: bool) -> None:
         self.prm = prm
         self.t_amb = float(t_ambient_degc)
-        self.open_loop = open_loop_temperature
-        self.observes_crr = observes_crr
         r_l = float(prm[I_RL])
-        self.r_sd_max = abs(r_l * prm[I_AR] / prm[I_PNOM]) * P_SD_MAX_KPA / 100.0  # [m]
-        self.r_bounds = (max(R_BOUNDS_M[0], R_REL_BOUNDS[0] * r_l),
-                         min(R_BOUNDS_M[1], R_REL_BOUNDS[1] * r_l))
-        self.twin = math.nan  # the thermal model's temperature since the start [degC]
-        self.t_twin = math.nan
-        self.start_sd = 0.0  # what the twin's start did not know [degC]
-        self.t_start = self.p_start = math.nan  # the start's temperature and pressure
-        # the recent published values: time, T, P [kPa] from index ``h0`` on (the
-        # entries before are dropped in bulk, see _advance)
-        self.h_t: list[float] = []
-        self.h_temp: list[float] = []
-        self.h_p: list[float] = []
-        self.h0 = 0
-        self.fast_since = math.nan  # the pressure's fast run: its start, its sign
-        self.fast_sign = 0.0
-        self.last = ALL_OK
+        rec = np.full(REC.size + 3 * HISTORY_CAPACITY, math.nan)
+        rec[REC.t_amb] = self.t_amb
+        rec[REC.r_sd_max] = abs(r_l * prm[I_AR] / prm[I_PNOM]) * P_SD_MAX_KPA / 100.0  # [m]
+        rec[REC.r_lo] = max(R_BOUNDS_M[0], R_REL_BOUNDS[0] * r_l)
+        rec[REC.r_hi] = min(R_BOUNDS_M[1], R_REL_BOUNDS[1] * r_l)
+        rec[REC.open_loop] = 1.0 if open_loop_temperature else 0.0
+        rec[REC.observes_crr] = 1.0 if observes_crr else 0.0
+        rec[REC.start_sd] = rec[REC.fast_sign] = rec[REC.last] = 0.0
+        rec[REC.h0] = rec[REC.n] = 0.0
+        rec[REC.two] = 2.0
+        rec[REC.i_p_var:REC.i_tp_cov + 1] = -1.0
+        self.rec = rec
+        self._est: Estimator | None = None  # the estimator whose row rec's indices read
+        self._row_read = False
+
+    @property
+    def last(self) -> Quantities:
+        """The last verdict of the publishing path."""
+        return _QUANTITIES[int(self.rec[REC.last])]
+
+    @property
+    def sd(self) -> tuple[float, float, float, float]:
+        """The standard deviations the last check took (pressure [kPa], temperature
+        [degC], radius [m], C_rr; nan: unknown)."""
+        return tuple(self.rec[REC.sd:REC.sd + 4].tolist())
 
     def start(self, t_s: float, temperature_degc: float, v_mps: float, known: bool,
               pressure_kpa: float = math.nan) -> None:
@@ -133,15 +183,16 @@ class Plausibility:
         anywhere between the ambient and its stationary temperature (11): half that span
         is the start's standard deviation, which the thermal model forgets with its time
         constant (10). A truck starting from rest has its tires at the ambient."""
-        self.twin = self.t_start = float(temperature_degc)
-        self.p_start = float(pressure_kpa)
-        self.t_twin = t_s
+        rec = self.rec
+        rec[REC.twin] = rec[REC.t_start] = float(temperature_degc)
+        rec[REC.p_start] = float(pressure_kpa)
+        rec[REC.t_twin] = t_s
         span = model.stationary_temperature(v_mps, self.t_amb, self.prm) - self.t_amb \
             if not known and not math.isnan(v_mps) else 0.0
-        self.start_sd = 0.5 * abs(span)
-        self._clear_history()
-        self.fast_since = math.nan
-        self.fast_sign = 0.0
+        rec[REC.start_sd] = 0.5 * abs(span)
+        rec[REC.h0] = rec[REC.n] = 0.0  # the history cleared
+        rec[REC.fast_since] = math.nan
+        rec[REC.fast_sign] = 0.0
 
     def check(self, now: float, e: Estimate, sd: tuple[float, float, float, float],
               update: bool = True) -> Quantities:
@@ -149,149 +200,321 @@ class Plausibility:
         calls valid; ``sd`` the standard deviations of pressure [kPa], temperature
         [degC], radius [m] and C_rr (nan: unknown). ``update`` advances the twin and the
         rates (the publishing path); without it the rates' last verdict stands."""
-        if update:
-            self._advance(now, e)
-        p_kpa = e.pressure_pa / 1000.0
-        pressure = _bounded(p_kpa, P_BOUNDS_KPA, sd[0], P_SD_MAX_KPA)
-        if pressure is Reason.OK and p_kpa > self._p_max():
-            pressure = Reason.OUT_OF_BOUNDS
-        if pressure is Reason.OK and update:
-            pressure = self._pressure_rate(now, p_kpa)
-        elif pressure is Reason.OK and self.last.pressure is Reason.TOO_FAST:
-            pressure = Reason.TOO_FAST
-        radius = _bounded(e.radius_m, self.r_bounds, sd[2], self.r_sd_max)
-        temperature = self._temperature(now, e, sd[1], update)
-        if not self.observes_crr or math.isnan(e.crr):
-            crr = Reason.NOT_OBSERVABLE
-        elif temperature is not Reason.OK:
-            # C_rr is eq. (5) of the temperature: until the temperature has settled (and
-            # agrees with the thermal model) the torque balance has not tested the truck
-            crr = temperature if temperature is not Reason.OUT_OF_BOUNDS else Reason.UNCERTAIN
+        self.rec[REC.sd:REC.sd + 4] = sd
+        return _QUANTITIES[self._run(now, e, _NO_ROW, update) & 4095]
+
+    def check_estimator(self, now: float, e: Estimate, est: Estimator, update: bool = True
+                        ) -> tuple[Quantities, float]:
+        """:meth:`check` with the standard deviations of ``est``'s own uncertainty
+        (:func:`standard_deviations`, read from its state row in the same compiled call);
+        returns the reasons and the pressure's standard deviation [kPa]."""
+        if est is not self._est:
+            where = _variance_layout(est)
+            self.rec[REC.i_p_var:REC.i_tp_cov + 1] = where if where is not None else -1.0
+            self._est, self._row_read = est, where is not None
+        if self._row_read:
+            row = est.kernel()[1]
         else:
-            crr = _bounded(e.crr, CRR_BOUNDS, sd[3], CRR_SD_MAX_REL * abs(e.crr))
-        out = Quantities(pressure, temperature, radius, crr)
-        if out == ALL_OK:
-            out = ALL_OK  # the common case, known by identity
-        if update:
-            self.last = out
-        return out
+            self.rec[REC.sd:REC.sd + 4] = standard_deviations(est, e, self.prm)
+            row = _NO_ROW
+        code = self._run(now, e, row, update)
+        return _QUANTITIES[code & 4095], self.rec[REC.sd].item()
 
-    def _p_max(self) -> float:
-        """The highest pressure the start's air explains (inf without a start pressure)."""
-        if math.isnan(self.p_start) or math.isnan(self.twin):
-            return math.inf
-        hot = self.twin + 3.0 * math.hypot(THERMAL_REL_SD * (self.twin - self.t_amb),
-                                           self.start_sd)
-        return self.p_start * (1.0 + P_OVER_START) * (max(hot, self.t_start) + 273.0) / (
-            self.t_start + 273.0)
-
-    def _advance(self, now: float, e: Estimate) -> None:
-        """The twin to ``now`` at the estimate's speed (eqs. (9)-(11), exact over the
-        interval), and the history of the last ``T_RATE_WINDOW_S``."""
-        dt = now - self.t_twin
-        v = e.v_mps
-        if dt > 0.0 and not math.isnan(v) and not math.isnan(self.twin):
-            t_sc = model.stationary_temperature(v, self.t_amb, self.prm)
-            decay = math.exp(-dt / model.time_constant(v, self.prm))
-            self.twin = t_sc + (self.twin - t_sc) * decay
-            self.start_sd *= decay
-            self.t_twin = now
-        elif not dt >= 0.0:
-            self.t_twin = now  # the clock went back: start the interval again
-        h_t = self.h_t
-        if h_t and now < h_t[-1]:
-            self._clear_history()
-        h_t.append(now)
-        self.h_temp.append(e.temperature_degc)
-        self.h_p.append(e.pressure_pa / 1000.0)
-        k = self.h0
-        while len(h_t) - k > 2 and now - h_t[k + 1] >= T_RATE_WINDOW_S:
-            k += 1
-        if k > HISTORY_SLACK:
-            del h_t[:k], self.h_temp[:k], self.h_p[:k]
-            k = 0
-        self.h0 = k
-
-    def _clear_history(self) -> None:
-        self.h_t.clear()
-        self.h_temp.clear()
-        self.h_p.clear()
-        self.h0 = 0
-
-    def _back(self, now: float, window_s: float) -> tuple[float, float, float] | None:
-        """The newest history entry at least ``window_s`` old (None if none)."""
-        h_t = self.h_t
-        n = len(h_t)
-        # the candidate by bisection, then the exact test ``now - t >= window_s`` (the
-        # bisection's ``t <= now - window_s`` may round the other way)
-        i = bisect_right(h_t, now - window_s, self.h0, n) - 1
-        while i + 1 < n and now - h_t[i + 1] >= window_s:
-            i += 1
-        while i >= self.h0 and not now - h_t[i] >= window_s:
-            i -= 1
-        if i < self.h0:
-            return None
-        return h_t[i], self.h_temp[i], self.h_p[i]
-
-    def _pressure_rate(self, now: float, p_kpa: float) -> Reason:
-        old = self._back(now, P_RATE_WINDOW_S)
-        if old is None or math.isnan(old[2]):
-            return Reason.OK
-        rate = (p_kpa - old[2]) / (now - old[0])
-        if abs(rate) <= LEAK_RATE_MAX_KPA_S:
-            self.fast_since = math.nan
-            self.fast_sign = 0.0
-            return Reason.OK
-        sign = 1.0 if rate > 0.0 else -1.0
-        if sign != self.fast_sign:
-            self.fast_since = old[0]  # the run started at the window's start
-            self.fast_sign = sign
-        limit = STEP_RISE_S if sign > 0.0 else STEP_FALL_S
-        return Reason.TOO_FAST if now - self.fast_since > limit else Reason.OK
-
-    def _temperature(self, now: float, e: Estimate, sd_t: float, update: bool) -> Reason:
-        temp = e.temperature_degc
-        if not (self.t_amb - T_BELOW_AMBIENT_DEGC <= temp <= T_MAX_DEGC):
-            return Reason.OUT_OF_BOUNDS
-        twin_sd = math.hypot(THERMAL_REL_SD * (self.twin - self.t_amb), self.start_sd) \
-            if not math.isnan(self.twin) else math.inf
-        if self.open_loop:
-            sd_t = math.hypot(THERMAL_REL_SD * (temp - self.t_amb), self.start_sd)
-        limit = T_SD_MAX_REL * max(abs(temp), T_SD_FLOOR_DEGC)
-        if sd_t > limit:  # (an unknown, nan, standard deviation is not held against it)
-            return Reason.UNCERTAIN
-        if update:
-            old = self._back(now, T_RATE_WINDOW_S)
-            if old is not None and not math.isnan(old[1]) and self._too_fast(now, e, old):
-                return Reason.TOO_FAST
-        elif self.last.temperature is Reason.TOO_FAST:
-            return Reason.TOO_FAST
-        # the torque channel's temperature against the thermal model's: apart by more than
-        # three of their joint standard deviations, the torque balance does not close with
-        # the configured truck
-        joint = math.sqrt((0.0 if math.isnan(sd_t) else sd_t) ** 2 + twin_sd ** 2
-                          + T_TWIN_FLOOR_DEGC ** 2)
-        if not self.open_loop and abs(temp - self.twin) > 3.0 * joint:
-            return Reason.INCONSISTENT
-        return Reason.OK
-
-    def _too_fast(self, now: float, e: Estimate, old: tuple[float, float, float]) -> bool:
-        """Whether the temperature moved faster over the window than eqs. (9)-(11) allow."""
-        v = e.v_mps
-        t_sc = model.stationary_temperature(v, self.t_amb, self.prm)
-        tau = model.time_constant(v, self.prm)
-        allowed = T_RATE_MARGIN * (abs(t_sc - e.temperature_degc) + T_RATE_SPAN_DEGC) / tau
-        return abs(e.temperature_degc - old[1]) > allowed * (now - old[0])
+    def _run(self, now: float, e: Estimate, row: np.ndarray, update: bool) -> int:
+        code = _check(self.rec, self.prm, row, now, e.v_mps, e.temperature_degc,
+                      e.pressure_pa, e.radius_m, e.crr, update)
+        if code < 0:  # the history is full: twice the room, then again
+            rec = self.rec
+            n = int(rec[REC.n])
+            grown = np.full(REC.size + 6 * n, math.nan)
+            grown[:REC.size + 3 * n] = rec[:REC.size + 3 * n]
+            self.rec = grown
+            code = _check(grown, self.prm, row, now, e.v_mps, e.temperature_degc,
+                          e.pressure_pa, e.radius_m, e.crr, update)
+        return code
 
 
-def _bounded(x: float, bounds: tuple[float, float], sd: float, sd_max: float) -> Reason:
-    """OUT_OF_BOUNDS outside ``bounds`` (nan included), UNCERTAIN above ``sd_max`` (an
+# The compiled checks. No fast-math (tirevs.model.FASTMATH): the verdicts compare floats at
+# their boundaries, which must be those of the same operations in the same order as Python's
+# ``float`` would do them: Python's ``x ** 2`` is libm's pow (see _sq), its math.hypot is
+# correctly rounded (see _hypot).
+
+@njit(cache=True)
+def _max(a: float, b: float) -> float:
+    """Python's ``max(a, b)`` (``a`` unless ``b > a``: a nan ``a`` stays)."""
+    return b if b > a else a
+
+
+@njit(cache=True)
+def _sq(x: float, two: float) -> float:
+    """Python's ``x ** 2``: libm's ``pow(x, 2.0)``, which does not always round as ``x *
+    x`` does; ``two`` is 2.0 at run time, since LLVM turns a constant 2.0 into ``x * x``."""
+    return x ** two
+
+
+@njit(cache=True)
+def _two_sum(a: float, b: float) -> tuple[float, float]:
+    """``a + b`` and its rounding error (Knuth's TwoSum: exact)."""
+    s = a + b
+    bb = s - a
+    return s, (a - (s - bb)) + (b - bb)
+
+
+@njit(cache=True)
+def _two_product(a: float, b: float) -> tuple[float, float]:
+    """``a * b`` and its rounding error (Dekker's product by Veltkamp's split: exact while
+    nothing over- or underflows)."""
+    p = a * b
+    t = 134217729.0 * a  # 2^27 + 1
+    ah = t - (t - a)
+    al = a - ah
+    t = 134217729.0 * b
+    bh = t - (t - b)
+    bl = b - bh
+    return p, ((ah * bh - p) + ah * bl + al * bh) + al * bl
+
+
+@njit(cache=True)
+def _sign_of_sum(terms: np.ndarray) -> float:
+    """The exact sign of the sum of ``terms`` (overwritten): Shewchuk's expansion grown one
+    term at a time, whose largest non-zero component carries the sign."""
+    n = terms.shape[0]
+    for m in range(1, n):
+        q = terms[m]
+        for i in range(m):
+            q, terms[i] = _two_sum(q, terms[i])
+        terms[m] = q
+    for i in range(n - 1, -1, -1):
+        if terms[i] != 0.0:
+            return 1.0 if terms[i] > 0.0 else -1.0
+    return 0.0
+
+
+@njit(cache=True)
+def _hypot(x: float, y: float, scratch: np.ndarray) -> float:
+    """``sqrt(x^2 + y^2)`` correctly rounded (as Python's math.hypot; libm's may be one
+    unit of the last place off): the square root of the rounded sum, moved one unit up
+    or down where the exact sum lies beyond the midpoint to the neighbour."""
+    a, b = abs(x), abs(y)
+    if a == math.inf or b == math.inf:
+        return math.inf
+    if a != a or b != b:
+        return math.nan
+    if a < b:
+        a, b = b, a
+    if b == 0.0:
+        return a
+    _, e = math.frexp(a)  # scaled by a power of two (exact) to a in [0.5, 1)
+    a, b = math.ldexp(a, -e), math.ldexp(b, -e)
+    if b < 2.0 ** -300:  # b^2 far below a's last place
+        return math.ldexp(a, e)
+    a2, a2e = _two_product(a, a)
+    b2, b2e = _two_product(b, b)
+    h = math.sqrt(a2 + b2)
+    m, eh = math.frexp(h)
+    up = math.ldexp(1.0, eh - 53)  # the unit of h's last place above, below
+    down = 0.5 * up if m == 0.5 else up
+    for d in (0.5 * up, -0.5 * down):
+        # the sign of a^2 + b^2 - (h + d)^2, every term exact
+        h2, h2e = _two_product(h, h)
+        scratch[0], scratch[1], scratch[2], scratch[3] = a2, a2e, b2, b2e
+        scratch[4], scratch[5], scratch[6], scratch[7] = -h2, -h2e, -2.0 * h * d, -d * d
+        sign = _sign_of_sum(scratch)
+        if d > 0.0 and sign > 0.0:
+            return math.ldexp(h + up, e)
+        if d < 0.0 and sign < 0.0:
+            return math.ldexp(h - down, e)
+    return math.ldexp(h, e)
+
+
+@njit(cache=True)
+def _bounded(x: float, lo: float, hi: float, sd: float, sd_max: float) -> int:
+    """OUT_OF_BOUNDS outside ``[lo, hi]`` (nan included), UNCERTAIN above ``sd_max`` (an
     unknown, nan, standard deviation is not held against it), else OK."""
-    if not bounds[0] <= x <= bounds[1]:
-        return Reason.OUT_OF_BOUNDS
+    if not lo <= x <= hi:
+        return OUT_OF_BOUNDS
     if sd > sd_max:
-        return Reason.UNCERTAIN
-    return Reason.OK
+        return UNCERTAIN
+    return OK
+
+
+@njit(cache=True)
+def _row_sd(rec: np.ndarray, prm: np.ndarray, row: np.ndarray, p_pa: float,
+            crr: float) -> None:
+    """:func:`standard_deviations` from the estimator's state row into ``rec``'s ``sd``."""
+    i_p, i_t, i_tp = int(rec[REC.i_p_var]), int(rec[REC.i_t_var]), int(rec[REC.i_tp_cov])
+    sd_p_bar = math.sqrt(_max(row[i_p], 0.0)) if i_p >= 0 else math.nan
+    rec[REC.sd + 1] = math.sqrt(_max(row[i_t], 0.0)) if i_t >= 0 else math.nan
+    dr_dp = prm[I_RL] * prm[I_AR] / prm[I_PNOM]  # [m/bar]
+    rec[REC.sd + 2] = abs(dr_dp) * sd_p_bar
+    sd_c = math.nan
+    p_bar = p_pa / 1e5
+    if i_tp >= 0 and not math.isnan(crr) and p_bar > 0.0:
+        ratio = p_bar / prm[I_PNOM]
+        d_t = ratio ** prm[I_ALPHA] * prm[I_BT]
+        d_p = prm[I_ALPHA] / p_bar * crr
+        var = d_t * d_t * row[i_t] + 2.0 * d_t * d_p * row[i_tp] + d_p * d_p * row[i_p]
+        sd_c = math.sqrt(_max(var, 0.0))
+    rec[REC.sd] = sd_p_bar * 100.0
+    rec[REC.sd + 3] = sd_c
+
+
+@njit(cache=True)
+def _advance(rec: np.ndarray, prm: np.ndarray, now: float, v: float, temp: float,
+             p_kpa: float) -> None:
+    """The twin to ``now`` at the estimate's speed (eqs. (9)-(11), exact over the
+    interval), and the history of the last ``T_RATE_WINDOW_S``."""
+    dt = now - rec[REC.t_twin]
+    twin = rec[REC.twin]
+    if dt > 0.0 and not math.isnan(v) and not math.isnan(twin):
+        t_sc = model.stationary_temperature(v, rec[REC.t_amb], prm)
+        decay = math.exp(-dt / model.time_constant(v, prm))
+        rec[REC.twin] = t_sc + (twin - t_sc) * decay
+        rec[REC.start_sd] *= decay
+        rec[REC.t_twin] = now
+    elif not dt >= 0.0:
+        rec[REC.t_twin] = now  # the clock went back: start the interval again
+    n, k = int(rec[REC.n]), int(rec[REC.h0])
+    h = REC.size
+    if n > 0 and now < rec[h + 3 * (n - 1)]:
+        n = k = 0  # the history cleared
+    rec[h + 3 * n], rec[h + 3 * n + 1], rec[h + 3 * n + 2] = now, temp, p_kpa
+    n += 1
+    while n - k > 2 and now - rec[h + 3 * (k + 1)] >= T_RATE_WINDOW_S:
+        k += 1
+    rec[REC.n], rec[REC.h0] = n, k
+
+
+@njit(cache=True)
+def _back(rec: np.ndarray, now: float, window_s: float) -> int:
+    """The record offset of the newest history entry at least ``window_s`` old (-1 if
+    none): the times only grow, so ``now - t >= window_s`` holds up to it, not after."""
+    h = REC.size
+    lo, hi = int(rec[REC.h0]), int(rec[REC.n])
+    first = lo
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if now - rec[h + 3 * mid] >= window_s:
+            lo = mid + 1
+        else:
+            hi = mid
+    return h + 3 * (lo - 1) if lo > first else -1
+
+
+@njit(cache=True)
+def _pressure_rate(rec: np.ndarray, now: float, p_kpa: float) -> int:
+    i = _back(rec, now, P_RATE_WINDOW_S)
+    if i < 0 or math.isnan(rec[i + 2]):
+        return OK
+    rate = (p_kpa - rec[i + 2]) / (now - rec[i])
+    if abs(rate) <= LEAK_RATE_MAX_KPA_S:
+        rec[REC.fast_since] = math.nan
+        rec[REC.fast_sign] = 0.0
+        return OK
+    sign = 1.0 if rate > 0.0 else -1.0
+    if sign != rec[REC.fast_sign]:
+        rec[REC.fast_since] = rec[i]  # the run started at the window's start
+        rec[REC.fast_sign] = sign
+    limit = STEP_RISE_S if sign > 0.0 else STEP_FALL_S
+    return TOO_FAST if now - rec[REC.fast_since] > limit else OK
+
+
+@njit(cache=True)
+def _pressure(rec: np.ndarray, now: float, p_kpa: float, update: bool) -> int:
+    """The pressure's reason: its bounds, the start's air (eq. (6) with the twin), its
+    rate."""
+    out = _bounded(p_kpa, P_BOUNDS_KPA[0], P_BOUNDS_KPA[1], rec[REC.sd], P_SD_MAX_KPA)
+    twin, p_start, t_start = rec[REC.twin], rec[REC.p_start], rec[REC.t_start]
+    if out == OK and not (math.isnan(p_start) or math.isnan(twin)):
+        # the highest pressure the start's air explains
+        hot = twin + 3.0 * _hypot(THERMAL_REL_SD * (twin - rec[REC.t_amb]),
+                                  rec[REC.start_sd], rec[REC.scratch:REC.scratch + 8])
+        p_max = p_start * (1.0 + P_OVER_START) * (_max(hot, t_start) + 273.0) / (
+            t_start + 273.0)
+        if p_kpa > p_max:
+            out = OUT_OF_BOUNDS
+    if out == OK and update:
+        out = _pressure_rate(rec, now, p_kpa)
+    elif out == OK and int(rec[REC.last]) & 7 == TOO_FAST:
+        out = TOO_FAST
+    return out
+
+
+@njit(cache=True)
+def _temperature(rec: np.ndarray, prm: np.ndarray, now: float, v: float, temp: float,
+                 update: bool) -> int:
+    t_amb, twin, start_sd = rec[REC.t_amb], rec[REC.twin], rec[REC.start_sd]
+    if not (t_amb - T_BELOW_AMBIENT_DEGC <= temp <= T_MAX_DEGC):
+        return OUT_OF_BOUNDS
+    scratch = rec[REC.scratch:REC.scratch + 8]
+    twin_sd = _hypot(THERMAL_REL_SD * (twin - t_amb), start_sd, scratch) \
+        if not math.isnan(twin) else math.inf
+    open_loop = rec[REC.open_loop] != 0.0
+    sd_t = rec[REC.sd + 1]
+    if open_loop:
+        sd_t = _hypot(THERMAL_REL_SD * (temp - t_amb), start_sd, scratch)
+    limit = T_SD_MAX_REL * _max(abs(temp), T_SD_FLOOR_DEGC)
+    if sd_t > limit:  # (an unknown, nan, standard deviation is not held against it)
+        return UNCERTAIN
+    if update:
+        i = _back(rec, now, T_RATE_WINDOW_S)
+        if i >= 0 and not math.isnan(rec[i + 1]):
+            # faster over the window than eqs. (9)-(11) allow
+            t_sc = model.stationary_temperature(v, t_amb, prm)
+            tau = model.time_constant(v, prm)
+            allowed = T_RATE_MARGIN * (abs(t_sc - temp) + T_RATE_SPAN_DEGC) / tau
+            if abs(temp - rec[i + 1]) > allowed * (now - rec[i]):
+                return TOO_FAST
+    elif (int(rec[REC.last]) >> 3) & 7 == TOO_FAST:
+        return TOO_FAST
+    # the torque channel's temperature against the thermal model's: apart by more than
+    # three of their joint standard deviations, the torque balance does not close with
+    # the configured truck
+    two = rec[REC.two]
+    joint = math.sqrt(_sq(0.0 if math.isnan(sd_t) else sd_t, two) + _sq(twin_sd, two)
+                      + _sq(T_TWIN_FLOOR_DEGC, two))
+    if not open_loop and abs(temp - twin) > 3.0 * joint:
+        return INCONSISTENT
+    return OK
+
+
+@njit(cache=True)
+def _check(rec: np.ndarray, prm: np.ndarray, row: np.ndarray, now: float, v: float,
+           temp: float, p_pa: float, radius: float, crr: float, update: bool) -> int:
+    """:meth:`Plausibility.check` on the record: the verdict's code (pressure, temperature
+    << 3, radius << 6, C_rr << 9, REASONS' codes); -1 with nothing done if the history
+    has no room left (grow the record). The standard deviations come from the estimator's
+    state ``row`` (:func:`_row_sd`), or from ``rec``'s ``sd`` if it is empty."""
+    if update:
+        n, k = int(rec[REC.n]), int(rec[REC.h0])
+        if REC.size + 3 * n >= rec.shape[0]:
+            if k == 0:
+                return -1
+            # the entries out of the window dropped at once
+            rec[REC.size:REC.size + 3 * (n - k)] = rec[REC.size + 3 * k:REC.size + 3 * n]
+            rec[REC.n], rec[REC.h0] = n - k, 0
+    if row.shape[0] > 0:
+        _row_sd(rec, prm, row, p_pa, crr)
+    p_kpa = p_pa / 1000.0
+    if update:
+        _advance(rec, prm, now, v, temp, p_kpa)
+    pressure = _pressure(rec, now, p_kpa, update)
+    radius_code = _bounded(radius, rec[REC.r_lo], rec[REC.r_hi], rec[REC.sd + 2],
+                           rec[REC.r_sd_max])
+    temperature = _temperature(rec, prm, now, v, temp, update)
+    if rec[REC.observes_crr] == 0.0 or math.isnan(crr):
+        crr_code = NOT_OBSERVABLE
+    elif temperature != OK:
+        # C_rr is eq. (5) of the temperature: until the temperature has settled (and
+        # agrees with the thermal model) the torque balance has not tested the truck
+        crr_code = temperature if temperature != OUT_OF_BOUNDS else UNCERTAIN
+    else:
+        crr_code = _bounded(crr, CRR_BOUNDS[0], CRR_BOUNDS[1], rec[REC.sd + 3],
+                            CRR_SD_MAX_REL * abs(crr))
+    code = pressure | temperature << 3 | radius_code << 6 | crr_code << 9
+    if update:
+        rec[REC.last] = code
+    return code
 
 
 def standard_deviations(est, e: Estimate, prm: np.ndarray) -> tuple[float, float, float,

@@ -9,7 +9,6 @@ from typing import Callable
 from tirevs.config import ServiceConfig
 from tirevs.datatypes import NAN, Estimate
 from tirevs.engine.admission import POLL_CLOCK_BACK_S
-from tirevs.engine.plausibility import standard_deviations
 from tirevs.engine.report import (
     ALL_OK,
     OutFrame,
@@ -166,9 +165,8 @@ class Publisher:
         valid = reason is Reason.OK and e.valid
         changed = False
         if valid:
-            sd = standard_deviations(wh.est, e, wh.prm)
-            q = wh.checks.check(now_s, e, sd, update=monitor)
-            quality = quality_from_sd(sd[0] / 100.0)
+            q, sd_p_kpa = wh.checks.check_estimator(now_s, e, wh.est, update=monitor)
+            quality = quality_from_sd(sd_p_kpa / 100.0)
             if monitor and q.pressure is Reason.OK:
                 # the gas-law reference takes the estimator's temperature unless it left
                 # the physical bounds (an uncertain one costs 1 % per 3 K at most)
