@@ -111,6 +111,7 @@ _QUANTITIES = tuple(
     for c in ((p, t, r, k) for k, r, t, p in itertools.product(range(8), repeat=4)))
 #: no state row: the standard deviations are the record's ``sd``
 _NO_ROW = np.empty(0)
+_SD_P = REC.sd
 
 
 def _variance_layout(est: Estimator) -> tuple[int, int, int] | None:
@@ -201,7 +202,7 @@ class Plausibility:
         [degC], radius [m] and C_rr (nan: unknown). ``update`` advances the twin and the
         rates (the publishing path); without it the rates' last verdict stands."""
         self.rec[REC.sd:REC.sd + 4] = sd
-        return _QUANTITIES[self._run(now, e, _NO_ROW, update) & 4095]
+        return _QUANTITIES[self._run(now, e, _NO_ROW, update)]
 
     def check_estimator(self, now: float, e: Estimate, est: Estimator, update: bool = True
                         ) -> tuple[Quantities, float]:
@@ -217,21 +218,26 @@ class Plausibility:
         else:
             self.rec[REC.sd:REC.sd + 4] = standard_deviations(est, e, self.prm)
             row = _NO_ROW
-        code = self._run(now, e, row, update)
-        return _QUANTITIES[code & 4095], self.rec[REC.sd].item()
+        code = _check(self.rec, self.prm, row, now, e.v_mps, e.temperature_degc,
+                      e.pressure_pa, e.radius_m, e.crr, update)
+        if code < 0:
+            code = self._grown(now, e, row, update)
+        return _QUANTITIES[code], self.rec.item(_SD_P)
 
     def _run(self, now: float, e: Estimate, row: np.ndarray, update: bool) -> int:
         code = _check(self.rec, self.prm, row, now, e.v_mps, e.temperature_degc,
                       e.pressure_pa, e.radius_m, e.crr, update)
-        if code < 0:  # the history is full: twice the room, then again
-            rec = self.rec
-            n = int(rec[REC.n])
-            grown = np.full(REC.size + 6 * n, math.nan)
-            grown[:REC.size + 3 * n] = rec[:REC.size + 3 * n]
-            self.rec = grown
-            code = _check(grown, self.prm, row, now, e.v_mps, e.temperature_degc,
-                          e.pressure_pa, e.radius_m, e.crr, update)
-        return code
+        return code if code >= 0 else self._grown(now, e, row, update)
+
+    def _grown(self, now: float, e: Estimate, row: np.ndarray, update: bool) -> int:
+        """The history is full: twice the room, then the check again."""
+        rec = self.rec
+        n = int(rec[REC.n])
+        grown = np.full(REC.size + 6 * n, math.nan)
+        grown[:REC.size + 3 * n] = rec[:REC.size + 3 * n]
+        self.rec = grown
+        return _check(grown, self.prm, row, now, e.v_mps, e.temperature_degc, e.pressure_pa,
+                      e.radius_m, e.crr, update)
 
 
 # The compiled checks. No fast-math (tirevs.model.FASTMATH): the verdicts compare floats at

@@ -30,6 +30,9 @@ ANSWERS_KEPT = 64
 _STATUS_OF = {reason: int(reason.status) for reason in Reason}
 #: no standard deviations (the checks of a wheel not valid only keep the twin's time)
 _NO_SD = (NAN, NAN, NAN, NAN)
+#: the reasons the per-report path compares with (a module's name, not the enum's lookup)
+_OK = Reason.OK
+_OUT_OF_BOUNDS = Reason.OUT_OF_BOUNDS
 
 
 def _published(e: Estimate, q: Quantities) -> Estimate:
@@ -162,16 +165,16 @@ class Publisher:
         whether the warning level changed."""
         reason = self.wheels.reason(wh, now_s)
         e = raw = wh.est.estimate()
-        valid = reason is Reason.OK and e.valid
+        valid = reason is _OK and e.valid
         changed = False
         if valid:
             q, sd_p_kpa = wh.checks.check_estimator(now_s, e, wh.est, update=monitor)
             quality = quality_from_sd(sd_p_kpa / 100.0)
-            if monitor and q.pressure is Reason.OK:
+            pressure_ok = q.pressure is _OK
+            if monitor and pressure_ok:
                 # the gas-law reference takes the estimator's temperature unless it left
                 # the physical bounds (an uncertain one costs 1 % per 3 K at most)
-                temp = e.temperature_degc if q.temperature is not Reason.OUT_OF_BOUNDS \
-                    else NAN
+                temp = e.temperature_degc if q.temperature is not _OUT_OF_BOUNDS else NAN
                 changed = wh.monitor.update(
                     now_s, e.pressure_pa / 1000.0 - self.wheels.warning_offset_kpa[wh.index],
                     temp)
@@ -180,9 +183,10 @@ class Publisher:
         else:
             if monitor and e.valid and wh.started:
                 wh.checks.check(now_s, e, _NO_SD, update=True)  # the twin keeps time
-            q = Quantities.all(reason if reason is not Reason.OK else Reason.WAITING)
+            q = Quantities.all(reason if reason is not _OK else Reason.WAITING)
             quality = 7
-        level = wh.monitor.level if valid and q.pressure is Reason.OK else NOT_AVAILABLE
+            pressure_ok = False
+        level = wh.monitor.level if pressure_ok else NOT_AVAILABLE
         return WheelReport(now_s, wh.cfg.name, wh.cfg.location, e, valid, reason, level,
                            wh.monitor.loss_fraction, quality, q,
                            None if e is raw else raw), changed
@@ -227,15 +231,18 @@ class Publisher:
             self.on_warning(r)
 
     def _estimate_frame(self, now: float, wh: Wheel, r: WheelReport) -> OutFrame:
-        e = r.estimate
-        vals = (e.pressure_pa, e.temperature_degc, e.radius_m, e.crr) if r.valid else \
-            (NAN, NAN, NAN, NAN)  # a quantity not available is nan in a valid report
         wh.counter += 1
-        p = r.quantities.pressure
-        # int(r.status), without its lookups
-        status = (0 if p is Reason.OK else _STATUS_OF[p]) if r.valid else _STATUS_OF[r.reason]
-        arb, data = self.codec.encode_estimate(wh.cfg.location, *vals, status,
-                                               r.quality, wh.counter, **self._out_kw)
+        if r.valid:  # a quantity not available is nan in a valid report
+            e = r.estimate
+            p = r.quantities.pressure
+            # int(r.status), without its lookups
+            arb, data = self.codec.encode_estimate(
+                wh.cfg.location, e.pressure_pa, e.temperature_degc, e.radius_m, e.crr,
+                0 if p is _OK else _STATUS_OF[p], r.quality, wh.counter, **self._out_kw)
+        else:
+            arb, data = self.codec.encode_estimate(
+                wh.cfg.location, NAN, NAN, NAN, NAN, _STATUS_OF[r.reason], r.quality,
+                wh.counter, **self._out_kw)
         self.stats.estimates_sent += 1
         return OutFrame(now, arb, data, "estimate")
 

@@ -10,7 +10,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from tirevs.engine.engine import WheelReport
-from tirevs.engine.report import ALL_OK, NAMES, Quantities
+from tirevs.engine.report import ALL_OK, NAMES, Quantities, Reason
 from tirevs.engine.warning import level_name
 
 __all__ = ["CSV_COLUMNS", "csv_header", "csv_row", "output_paths"]
@@ -67,20 +67,23 @@ def _fmt(x: float, spec: str) -> str:
 def csv_row(r: WheelReport) -> str:
     e = r.estimate
     name = _csv_text(r.name)
+    reason = _REASON_TEXT.get(r.reason) or _csv_text(r.reason)
     if r.valid and math.isfinite(e.pressure_pa + e.temperature_degc + e.radius_m + e.crr
                                  + r.loss_fraction + e.v_mps + e.omega_radps):
         # the common case in one format (a sum is finite only if every term is)
-        return (f"{r.t_s:.6f},{name},{r.location},1,{_csv_text(r.reason)},"
+        q = r.quantities
+        return (f"{r.t_s:.6f},{name},{r.location},1,{reason},"
                 f"{e.pressure_pa / 1000.0:.3f},{e.temperature_degc:.3f},{e.radius_m:.6f},"
                 f"{e.crr:.7f},{level_name(r.warning)},{r.warning},{r.loss_fraction:.5f},"
-                f"{r.quality},{e.v_mps:.4f},{e.omega_radps:.4f},{_quantities(r.quantities)}\n")
+                f"{r.quality},{e.v_mps:.4f},{e.omega_radps:.4f},"
+                f"{_ALL_OK_TEXT if q is ALL_OK else _quantities(q)}\n")
     if r.valid:
         vals = (_fmt(e.pressure_pa / 1000.0, ".3f"), _fmt(e.temperature_degc, ".3f"),
                 _fmt(e.radius_m, ".6f"), _fmt(e.crr, ".7f"), _fmt(r.loss_fraction, ".5f"),
                 _fmt(e.v_mps, ".4f"), _fmt(e.omega_radps, ".4f"))
     else:
         vals = ("",) * 7
-    return (f"{r.t_s:.6f},{name},{r.location},{1 if r.valid else 0},{_csv_text(r.reason)},"
+    return (f"{r.t_s:.6f},{name},{r.location},{1 if r.valid else 0},{reason},"
             f"{vals[0]},{vals[1]},{vals[2]},{vals[3]},{level_name(r.warning)},{r.warning},"
             f"{vals[4]},{r.quality},{vals[5]},{vals[6]},"
             f"{_quantities(r.quantities if r.valid else Quantities.all(r.reason))}\n")
@@ -88,17 +91,28 @@ def csv_row(r: WheelReport) -> str:
 
 #: the availability columns of the common case, every quantity published
 _ALL_OK_TEXT = "1,1,1,1,ok,ok,ok,ok"
+#: the availability and reason columns of each combination seen (at most the reasons'
+#: combinations: bounded)
+_QUANTITIES_TEXT: dict[Quantities, str] = {}
 
 
 def _quantities(q: Quantities) -> str:
     """The availability and reason columns of a row."""
     if q is ALL_OK:
         return _ALL_OK_TEXT
-    flags = ",".join("1" if r == "ok" else "0" for r in q)
-    return flags + "," + ",".join(_csv_text(r) for r in q)
+    text = _QUANTITIES_TEXT.get(q)
+    if text is None:
+        flags = ",".join("1" if r == "ok" else "0" for r in q)
+        text = _QUANTITIES_TEXT[q] = flags + "," + ",".join(_csv_text(r) for r in q)
+    return text
 
 
 def _csv_text(s: str) -> str:
     if "," in s or '"' in s or "\n" in s:
         return '"' + s.replace('"', '""') + '"'
     return s
+
+
+
+#: the text of each reason in the CSV
+_REASON_TEXT: dict[str, str] = {reason: _csv_text(reason) for reason in Reason}
