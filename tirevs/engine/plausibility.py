@@ -426,15 +426,15 @@ def _pressure_rate(rec: np.ndarray, now: float, p_kpa: float) -> int:
 
 
 @njit(cache=True)
-def _pressure(rec: np.ndarray, now: float, p_kpa: float, update: bool) -> int:
-    """The pressure's reason: its bounds, the start's air (eq. (6) with the twin), its
-    rate."""
+def _pressure(rec: np.ndarray, now: float, p_kpa: float, twin_sd: float,
+              update: bool) -> int:
+    """The pressure's reason: its bounds, the start's air (eq. (6) with the twin and its
+    standard deviation ``twin_sd``), its rate."""
     out = _bounded(p_kpa, P_BOUNDS_KPA[0], P_BOUNDS_KPA[1], rec[REC.sd], P_SD_MAX_KPA)
     twin, p_start, t_start = rec[REC.twin], rec[REC.p_start], rec[REC.t_start]
     if out == OK and not (math.isnan(p_start) or math.isnan(twin)):
         # the highest pressure the start's air explains
-        hot = twin + 3.0 * _hypot(THERMAL_REL_SD * (twin - rec[REC.t_amb]),
-                                  rec[REC.start_sd], rec[REC.scratch:REC.scratch + 8])
+        hot = twin + 3.0 * twin_sd
         p_max = p_start * (1.0 + P_OVER_START) * (_max(hot, t_start) + 273.0) / (
             t_start + 273.0)
         if p_kpa > p_max:
@@ -448,17 +448,17 @@ def _pressure(rec: np.ndarray, now: float, p_kpa: float, update: bool) -> int:
 
 @njit(cache=True)
 def _temperature(rec: np.ndarray, prm: np.ndarray, now: float, v: float, temp: float,
-                 update: bool) -> int:
+                 twin_sd: float, update: bool) -> int:
+    """The temperature's reason: its bounds, its uncertainty, its rate, its agreement with
+    the twin (of standard deviation ``twin_sd``, inf without a twin)."""
     t_amb, twin, start_sd = rec[REC.t_amb], rec[REC.twin], rec[REC.start_sd]
     if not (t_amb - T_BELOW_AMBIENT_DEGC <= temp <= T_MAX_DEGC):
         return OUT_OF_BOUNDS
-    scratch = rec[REC.scratch:REC.scratch + 8]
-    twin_sd = _hypot(THERMAL_REL_SD * (twin - t_amb), start_sd, scratch) \
-        if not math.isnan(twin) else math.inf
     open_loop = rec[REC.open_loop] != 0.0
     sd_t = rec[REC.sd + 1]
     if open_loop:
-        sd_t = _hypot(THERMAL_REL_SD * (temp - t_amb), start_sd, scratch)
+        sd_t = _hypot(THERMAL_REL_SD * (temp - t_amb), start_sd,
+                      rec[REC.scratch:REC.scratch + 8])
     limit = T_SD_MAX_REL * _max(abs(temp), T_SD_FLOOR_DEGC)
     if sd_t > limit:  # (an unknown, nan, standard deviation is not held against it)
         return UNCERTAIN
@@ -504,10 +504,14 @@ def _check(rec: np.ndarray, prm: np.ndarray, row: np.ndarray, now: float, v: flo
     p_kpa = p_pa / 1000.0
     if update:
         _advance(rec, prm, now, v, temp, p_kpa)
-    pressure = _pressure(rec, now, p_kpa, update)
+    twin = rec[REC.twin]
+    # the twin's standard deviation: the model's own and what the start did not know
+    twin_sd = _hypot(THERMAL_REL_SD * (twin - rec[REC.t_amb]), rec[REC.start_sd],
+                     rec[REC.scratch:REC.scratch + 8]) if not math.isnan(twin) else math.inf
+    pressure = _pressure(rec, now, p_kpa, twin_sd, update)
     radius_code = _bounded(radius, rec[REC.r_lo], rec[REC.r_hi], rec[REC.sd + 2],
                            rec[REC.r_sd_max])
-    temperature = _temperature(rec, prm, now, v, temp, update)
+    temperature = _temperature(rec, prm, now, v, temp, twin_sd, update)
     if rec[REC.observes_crr] == 0.0 or math.isnan(crr):
         crr_code = NOT_OBSERVABLE
     elif temperature != OK:
