@@ -164,7 +164,6 @@ class Plausibility:
         rec[REC.i_p_var:REC.i_tp_cov + 1] = -1.0
         self.rec = rec
         self._est: Estimator | None = None  # the estimator whose row rec's indices read
-        self._row_read = False
 
     @property
     def last(self) -> Quantities:
@@ -209,20 +208,25 @@ class Plausibility:
         """:meth:`check` with the standard deviations of ``est``'s own uncertainty
         (:func:`standard_deviations`, read from its state row in the same compiled call);
         returns the reasons and the pressure's standard deviation [kPa]."""
-        if est is not self._est:
-            where = _variance_layout(est)
-            self.rec[REC.i_p_var:REC.i_tp_cov + 1] = where if where is not None else -1.0
-            self._est, self._row_read = est, where is not None
-        if self._row_read:
-            row = est.kernel()[1]
-        else:
-            self.rec[REC.sd:REC.sd + 4] = standard_deviations(est, e, self.prm)
-            row = _NO_ROW
+        row = est.kernel()[1] if est is self._est else self._row(est, e)
         code = _check(self.rec, self.prm, row, now, e.v_mps, e.temperature_degc,
                       e.pressure_pa, e.radius_m, e.crr, update)
         if code < 0:
             code = self._grown(now, e, row, update)
         return _QUANTITIES[code], self.rec.item(_SD_P)
+
+    def _row(self, est: Estimator, e: Estimate) -> np.ndarray:
+        """The state row of an estimator seen for the first time, whose variances the
+        record's indices then read; for a kind not known, its standard deviations asked
+        (every time) and no row."""
+        where = _variance_layout(est)
+        self.rec[REC.i_p_var:REC.i_tp_cov + 1] = where if where is not None else -1.0
+        if where is None:
+            self._est = None
+            self.rec[REC.sd:REC.sd + 4] = standard_deviations(est, e, self.prm)
+            return _NO_ROW
+        self._est = est
+        return est.kernel()[1]
 
     def _run(self, now: float, e: Estimate, row: np.ndarray, update: bool) -> int:
         code = _check(self.rec, self.prm, row, now, e.v_mps, e.temperature_degc,
@@ -316,21 +320,47 @@ def _hypot(x: float, y: float, scratch: np.ndarray) -> float:
         return math.ldexp(a, e)
     a2, a2e = _two_product(a, a)
     b2, b2e = _two_product(b, b)
-    h = math.sqrt(a2 + b2)
+    h = math.sqrt(a2 + b2)  # in [0.5, 1.5), within a unit of its last place
     m, eh = math.frexp(h)
     up = math.ldexp(1.0, eh - 53)  # the unit of h's last place above, below
     down = 0.5 * up if m == 0.5 else up
+    h2, h2e = _two_product(h, h)
+    # r = a^2 + b^2 - h^2 to within 2^-99 (the large terms' sums exact by TwoSum), against
+    # (h + d)^2 - h^2 at the midpoints d = up / 2 and -down / 2 (exact: powers of two)
+    s1, e1 = _two_sum(a2, -h2)
+    s2, e2 = _two_sum(s1, b2)
+    r = s2 + ((((e1 + e2) + a2e) + b2e) - h2e)
+    r_up = r - (h * up + 0.25 * up * up)
+    r_down = r - (0.25 * down * down - h * down)
+    if r_up > _HYPOT_TOL:
+        return math.ldexp(h + up, e)
+    if r_down < -_HYPOT_TOL:
+        return math.ldexp(h - down, e)
+    if r_up < -_HYPOT_TOL and r_down > _HYPOT_TOL:
+        return math.ldexp(h, e)
+    return math.ldexp(_nearest_root(a2, a2e, b2, b2e, h, up, down, scratch), e)
+
+
+#: the margin of :func:`_hypot`'s residual test, far above its rounding errors (< 2^-99)
+_HYPOT_TOL = 2.0 ** -95
+
+
+@njit(cache=True)
+def _nearest_root(a2: float, a2e: float, b2: float, b2e: float, h: float, up: float,
+                  down: float, scratch: np.ndarray) -> float:
+    """Of ``h`` and its neighbours ``h + up``, ``h - down``, the nearest to the square root
+    of ``a2 + a2e + b2 + b2e``, by the exact sign of the sum less each midpoint squared."""
+    h2, h2e = _two_product(h, h)
     for d in (0.5 * up, -0.5 * down):
         # the sign of a^2 + b^2 - (h + d)^2, every term exact
-        h2, h2e = _two_product(h, h)
         scratch[0], scratch[1], scratch[2], scratch[3] = a2, a2e, b2, b2e
         scratch[4], scratch[5], scratch[6], scratch[7] = -h2, -h2e, -2.0 * h * d, -d * d
         sign = _sign_of_sum(scratch)
         if d > 0.0 and sign > 0.0:
-            return math.ldexp(h + up, e)
+            return h + up
         if d < 0.0 and sign < 0.0:
-            return math.ldexp(h - down, e)
-    return math.ldexp(h, e)
+            return h - down
+    return h
 
 
 @njit(cache=True)
@@ -478,7 +508,7 @@ def _temperature(rec: np.ndarray, prm: np.ndarray, now: float, v: float, temp: f
     # the configured truck
     two = rec[REC.two]
     joint = math.sqrt(_sq(0.0 if math.isnan(sd_t) else sd_t, two) + _sq(twin_sd, two)
-                      + _sq(T_TWIN_FLOOR_DEGC, two))
+                      + T_TWIN_FLOOR_DEGC * T_TWIN_FLOOR_DEGC)  # (= its pow: exact)
     if not open_loop and abs(temp - twin) > 3.0 * joint:
         return INCONSISTENT
     return OK
