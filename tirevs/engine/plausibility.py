@@ -252,7 +252,7 @@ class Plausibility:
 @njit(cache=True)
 def _max(a: float, b: float) -> float:
     """Python's ``max(a, b)`` (``a`` unless ``b > a``: a nan ``a`` stays)."""
-    return b if b > a else a
+    return b if b > a else a  # noqa: FURB136 (spelled out: the verdicts rest on it)
 
 
 @njit(cache=True)
@@ -308,7 +308,7 @@ def _hypot(x: float, y: float, scratch: np.ndarray) -> float:
     a, b = abs(x), abs(y)
     if a == math.inf or b == math.inf:
         return math.inf
-    if a != a or b != b:
+    if math.isnan(a) or math.isnan(b):
         return math.nan
     if a < b:
         a, b = b, a
