@@ -92,14 +92,15 @@ HISTORY_CAPACITY = 256
 #: and pressure, the pressure's fast run (its start, its sign), the last verdict (a code,
 #: :func:`_code`), the configuration (ambient, the radius's limits, the estimator's kind),
 #: where the estimator's state row keeps its variances (-1: nowhere), the standard deviations
-#: of the last check, ``two`` (2.0: see :func:`_sq`), the history's first entry and length;
-#: then the history, (time, T [degC], P [kPa]) per entry
+#: of the last check, ``two`` (2.0: see :func:`_sq`), the history's first entry and length,
+#: the entries :func:`_back` found last (where it looks first); then the history, (time,
+#: T [degC], P [kPa]) per entry
 REC = layout("PlausibilityRecord", [
     ("twin", 1), ("t_twin", 1), ("start_sd", 1), ("t_start", 1), ("p_start", 1),
     ("fast_since", 1), ("fast_sign", 1), ("last", 1), ("t_amb", 1), ("r_sd_max", 1),
     ("r_lo", 1), ("r_hi", 1), ("open_loop", 1), ("observes_crr", 1), ("i_p_var", 1),
     ("i_t_var", 1), ("i_tp_cov", 1), ("sd", 4), ("two", 1), ("h0", 1), ("n", 1),
-    ("scratch", 8)])
+    ("back", 2), ("scratch", 8)])
 #: the reasons a check gives, by their code in :func:`_check`'s verdict (3 bits each)
 REASONS = (Reason.OK, Reason.OUT_OF_BOUNDS, Reason.UNCERTAIN, Reason.TOO_FAST,
            Reason.INCONSISTENT, Reason.NOT_OBSERVABLE)
@@ -159,7 +160,7 @@ class Plausibility:
         rec[REC.open_loop] = 1.0 if open_loop_temperature else 0.0
         rec[REC.observes_crr] = 1.0 if observes_crr else 0.0
         rec[REC.start_sd] = rec[REC.fast_sign] = rec[REC.last] = 0.0
-        rec[REC.h0] = rec[REC.n] = 0.0
+        rec[REC.h0] = rec[REC.n] = rec[REC.back] = rec[REC.back + 1] = 0.0
         rec[REC.two] = 2.0
         rec[REC.i_p_var:REC.i_tp_cov + 1] = -1.0
         self.rec = rec
@@ -422,24 +423,31 @@ def _advance(rec: np.ndarray, prm: np.ndarray, now: float, v: float, temp: float
 
 
 @njit(cache=True)
-def _back(rec: np.ndarray, now: float, window_s: float) -> int:
+def _back(rec: np.ndarray, now: float, window_s: float, slot: int) -> int:
     """The record offset of the newest history entry at least ``window_s`` old (-1 if
-    none): the times only grow, so ``now - t >= window_s`` holds up to it, not after."""
+    none). The times only grow, so ``now - t >= window_s`` holds up to it, not after: the
+    search walks from the entry found last for this window (``back[slot]``), which the
+    reports' steady pace keeps next to it."""
     h = REC.size
-    lo, hi = int(rec[REC.h0]), int(rec[REC.n])
-    first = lo
-    while lo < hi:
-        mid = (lo + hi) // 2
-        if now - rec[h + 3 * mid] >= window_s:
-            lo = mid + 1
-        else:
-            hi = mid
-    return h + 3 * (lo - 1) if lo > first else -1
+    first, n = int(rec[REC.h0]), int(rec[REC.n])
+    i = min(max(int(rec[REC.back + slot]), first - 1), n - 1)
+    if i >= first and now - rec[h + 3 * i] >= window_s:
+        while i + 1 < n and now - rec[h + 3 * (i + 1)] >= window_s:
+            i += 1
+    else:
+        while i >= first and not now - rec[h + 3 * i] >= window_s:
+            i -= 1
+        if i < first:  # (and below first: none, looking up from first - 1)
+            i = first - 1
+            while i + 1 < n and now - rec[h + 3 * (i + 1)] >= window_s:
+                i += 1
+    rec[REC.back + slot] = i
+    return h + 3 * i if i >= first else -1
 
 
 @njit(cache=True)
 def _pressure_rate(rec: np.ndarray, now: float, p_kpa: float) -> int:
-    i = _back(rec, now, P_RATE_WINDOW_S)
+    i = _back(rec, now, P_RATE_WINDOW_S, 0)
     if i < 0 or math.isnan(rec[i + 2]):
         return OK
     rate = (p_kpa - rec[i + 2]) / (now - rec[i])
@@ -493,7 +501,7 @@ def _temperature(rec: np.ndarray, prm: np.ndarray, now: float, v: float, temp: f
     if sd_t > limit:  # (an unknown, nan, standard deviation is not held against it)
         return UNCERTAIN
     if update:
-        i = _back(rec, now, T_RATE_WINDOW_S)
+        i = _back(rec, now, T_RATE_WINDOW_S, 1)
         if i >= 0 and not math.isnan(rec[i + 1]):
             # faster over the window than eqs. (9)-(11) allow
             t_sc = model.stationary_temperature(v, t_amb, prm)
@@ -529,6 +537,8 @@ def _check(rec: np.ndarray, prm: np.ndarray, row: np.ndarray, now: float, v: flo
             # the entries out of the window dropped at once
             rec[REC.size:REC.size + 3 * (n - k)] = rec[REC.size + 3 * k:REC.size + 3 * n]
             rec[REC.n], rec[REC.h0] = n - k, 0
+            rec[REC.back] -= k
+            rec[REC.back + 1] -= k
     if row.shape[0] > 0:
         _row_sd(rec, prm, row, p_pa, crr)
     p_kpa = p_pa / 1000.0
