@@ -770,7 +770,7 @@ def trajectory(config, frames: Sequence[Frame]) -> Trajectory:
         engine.on_frame(f.arbitration_id, f.data, f.t, is_extended=f.is_extended)
         t.append(f.t)
         for r in engine.report(f.t):
-            e = r.estimate
+            e = r.raw  # every quantity (the published ones are compared where available)
             values.setdefault(r.location, []).append(
                 (e.pressure_pa / 1000.0, e.radius_m, e.temperature_degc))
         out += [Frame(o.t_s, o.arbitration_id, bytes(o.data), True) for o in engine.poll(f.t)]
@@ -829,7 +829,8 @@ class Explained(NamedTuple):
 def explain(est: Estimates, traj: Trajectory, loc: int, frames: int = 300) -> Explained:
     """For each valid published estimate at time ``t``: the replayed estimates after the
     last ``frames`` input frames before ``t``; the latest within one TIREVS_EST step in
-    every field (rounding) is taken, else the nearest. The daemon computes an estimate when
+    every field published (rounding; a field not available is not compared) is taken, else
+    the nearest. The daemon computes an estimate when
     it polls after a frame and sends it a little later, so it should be the state after one
     of the last few frames. Consecutive states often round alike: "frames back" is then
     the fewest consistent with the value."""
@@ -845,7 +846,8 @@ def explain(est: Estimates, traj: Trajectory, loc: int, frames: int = 300) -> Ex
             worst[:] = np.inf
             back.append(0)
             continue
-        d = np.abs(vals[lo:hi] - g) / LSB
+        # a quantity published as not available (nan in a valid estimate) is not compared
+        d = np.where(np.isnan(g), 0.0, np.abs(vals[lo:hi] - g) / LSB)
         close = np.nonzero(d.max(axis=1) <= 1.0 + 1e-6)[0]
         k = int(close[-1]) if len(close) else int(np.argmin(d.max(axis=1)))
         worst = np.maximum(worst, d[k])
