@@ -503,6 +503,11 @@ class Net:
 # Decoding, offline replay, comparison
 # ---------------------------------------------------------------------------------------------
 
+#: TIREVS_EST's quantities (each may be published as not available in a valid estimate)
+QUANTITY_SIGNALS = frozenset({"TirePressure", "EffectiveRadius", "TireTemperature",
+                              "RollingResistanceCoeff"})
+
+
 class Decoder:
     """The daemon's output frames decoded with cantools from dbc/tirevs-outputs.dbc alone."""
 
@@ -512,11 +517,18 @@ class Decoder:
         self.db.add_dbc_file(str(OUT_DBC))
 
     def decode(self, fr: Frame) -> tuple[str, dict] | None:
+        """Name and physical values; an estimate's quantity whose raw value is all ones
+        (J1939's "not available", which cantools scales like any other) is nan."""
         try:
             m = self.db.get_message_by_frame_id(fr.arbitration_id)
         except KeyError:
             return None
-        return m.name, m.decode(fr.data, decode_choices=False)
+        values = m.decode(fr.data, decode_choices=False)
+        raw = m.decode(fr.data, decode_choices=False, scaling=False)
+        for sig in m.signals:
+            if sig.name in QUANTITY_SIGNALS and raw[sig.name] == (1 << sig.length) - 1:
+                values[sig.name] = math.nan
+        return m.name, values
 
 
 def est_status(fr: Frame) -> int:
@@ -652,8 +664,9 @@ def against_truth(est: Estimates, tr: dict[str, np.ndarray]) -> tuple[float, flo
     v = v.where(v.t - EPOCH_S >= STEADY_AFTER_S)
     p = np.interp(v.t, tr["timestamp"], tr["pressure_kpa"])
     r = np.interp(v.t, tr["timestamp"], tr["radius_m"])
+    # (a valid estimate has its pressure; its radius may be not available: nan, left out)
     return (float(np.max(np.abs(v.pressure_kpa - p) / p)),
-            float(np.mean(np.abs(v.radius_m - r) / r)), len(v.t))
+            float(np.nanmean(np.abs(v.radius_m - r) / r)), len(v.t))
 
 
 #: the bus issue's tolerances in the steady state: pressure (every sample), radius (mean)
@@ -732,12 +745,17 @@ def agreement(a: Estimates, b: Estimates, window_s: float = 0.05) -> Agreement:
     j = np.where(np.abs(b.t[j - 1] - a.t) <= np.abs(b.t[j] - a.t), j - 1, j)
     ok = np.abs(b.t[j] - a.t) <= window_s
     a, j = a.where(ok), j[ok]
+    # a quantity not available (nan) on both sides agrees; on one side it is not compared
+    def same_as(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return (x == y) | (np.isnan(x) & np.isnan(y))
+
     dp = np.abs(a.pressure_kpa - b.pressure_kpa[j])
     dr = np.abs(a.radius_m - b.radius_m[j])
     dt = np.abs(a.temperature_degc - b.temperature_degc[j])
-    same = (dp == 0) & (dr == 0) & (dt == 0) & (a.crr == b.crr[j])
-    return Agreement(int(ok.sum()), int((~ok).sum()), float(dp.max(initial=0)),
-                     float(dr.max(initial=0)), float(dt.max(initial=0)),
+    same = same_as(a.pressure_kpa, b.pressure_kpa[j]) & same_as(a.radius_m, b.radius_m[j]) \
+        & same_as(a.temperature_degc, b.temperature_degc[j]) & same_as(a.crr, b.crr[j])
+    return Agreement(int(ok.sum()), int((~ok).sum()), float(np.nanmax(dp, initial=0)),
+                     float(np.nanmax(dr, initial=0)), float(np.nanmax(dt, initial=0)),
                      float(same.mean()) if len(same) else math.nan)
 
 
