@@ -1,6 +1,7 @@
 """Run every benchmark script in this folder, one after the other (or only those named:
-``run_all.py bench_itpms bench_false_alarms``). bench_itpms.py takes about 15 minutes and
-bench_false_alarms.py (10 simulated hours per truck) about 40 on two cores."""
+``run_all.py bench_itpms bench_false_alarms``). bench_itpms.py takes about 15 minutes,
+bench_false_alarms.py (10 simulated hours per truck) about 40 and bench_realdrive.py (its eight
+real drives) about 8 on two cores."""
 
 from __future__ import annotations
 
