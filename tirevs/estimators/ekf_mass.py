@@ -25,6 +25,7 @@ from tirevs.estimators.base import (
     model_derivatives,
     pack_gains,
 )
+from tirevs.estimators.ekf import EkfGains
 from tirevs.model import FASTMATH, I_FZ, I_J, I_M, N_PARAMS
 
 #: the gains vector (:meth:`EkfMassGains.as_array`), by :class:`EkfMassGains` field name
@@ -312,7 +313,7 @@ def _batch4(s, prm, g, t, vm, wm, um, out):
 
 
 @dataclass(frozen=True, slots=True)
-class EkfMassGains:
+class EkfMassGains(EkfGains):
     """Tuning of the load-learning EKF: the EKF's (:class:`~tirevs.estimators.ekf.EkfGains`,
     same defaults) and the load's.
 
@@ -325,24 +326,6 @@ class EkfMassGains:
     held out of the update (the kinematic states converge first).
     """
 
-    q_v: float = 1e-6
-    q_omega: float = 1e-4
-    q_temperature: float = 1e-5
-    q_pressure: float = 1e-5
-    meas_rel_std_v: float = 0.005
-    meas_rel_std_omega: float = 0.005
-    h_max_s: float = 5e-3
-    sd0_v_mps: float = 1.0
-    sd0_omega_radps: float = 2.0
-    sd0_temperature_degc: float = 5.0
-    sd0_pressure_bar: float = 1.0
-    jump_tau_s: float = 0.05
-    jump_threshold: float = 5.0
-    jump_var_bar2: float = 1.0
-    jump_hold_s: float = 0.2
-    pressure_min_bar: float = 0.5
-    pressure_max_bar: float = 20.0
-    adaptive_noise_tau_s: float = 5.0
     sd0_mass: float = 0.25
     q_mass: float = 1e-8
     mass_min: float = 0.3
