@@ -106,7 +106,7 @@ def _scalar_update(x, cov, idx, y, r):
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy", _nrt=False)
-def _noise_variance(s, slot, rel_std_min, tau, dt, innov, prior_var, y):
+def noise_variance(s, slot, rel_std_min, tau, dt, innov, prior_var, y):
     """Measurement noise variance for one channel [unit^2].
 
     With ``tau > 0`` the relative noise variance is learnt from the innovations (an
@@ -236,11 +236,11 @@ def _correct(s, g, t_new, v_m, w_m, dt_total):
     cov = s[STATE.cov:STATE.cov + 16].reshape((4, 4))
     s[HEAD.t] = t_new
     if not math.isnan(v_m):
-        rv = _noise_variance(s, STATE.rel_var_v, g[GAIN.meas_rel_std_v],
+        rv = noise_variance(s, STATE.rel_var_v, g[GAIN.meas_rel_std_v],
                              g[GAIN.adaptive_noise_tau_s], dt_total, v_m - x[0], cov[0, 0], v_m)
         _scalar_update(x, cov, 0, v_m, rv)
     if not math.isnan(w_m):
-        rw = _noise_variance(s, STATE.rel_var_omega, g[GAIN.meas_rel_std_omega],
+        rw = noise_variance(s, STATE.rel_var_omega, g[GAIN.meas_rel_std_omega],
                              g[GAIN.adaptive_noise_tau_s], dt_total, w_m - x[1], cov[1, 1], w_m)
         nu = _scalar_update(x, cov, 1, w_m, rw)
         _detect_jump(s, cov, g, t_new, nu)

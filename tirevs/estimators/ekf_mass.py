@@ -25,7 +25,7 @@ from tirevs.estimators.base import (
     model_derivatives,
     pack_gains,
 )
-from tirevs.estimators.ekf import EkfGains
+from tirevs.estimators.ekf import EkfGains, noise_variance
 from tirevs.model import FASTMATH, I_FZ, I_J, I_M, N_PARAMS
 
 #: the gains vector (:meth:`EkfMassGains.as_array`), by :class:`EkfMassGains` field name
@@ -217,22 +217,6 @@ def _predict(x, cov, u, dt_total, prm, scratch, g, work):
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy", _nrt=False)
-def _noise_variance(s, slot, rel_std_min, tau, dt, innov, prior_var, y):
-    """The EKF's measurement noise variance (adaptive R, see ``ekf._noise_variance``)."""
-    floor = rel_std_min * rel_std_min
-    y2 = y * y + 1e-12
-    if tau > 0.0 and dt > 0.0:
-        cur = s[slot] if s[slot] > floor else floor
-        obs = (innov * innov - prior_var) / y2
-        if obs > 9.0 * cur:
-            obs = 9.0 * cur
-        a = dt / (tau + dt)
-        s[slot] += a * (obs - s[slot])
-    rel = s[slot] if s[slot] > floor else floor
-    return rel * y2 + 1e-8
-
-
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", _nrt=False)
 def _detect_jump(s, cov, g, t_new, nu):
     """The EKF's pressure-jump detector on the normalised omega innovation ``nu``."""
     dt_w = t_new - s[STATE.t_omega]
@@ -258,11 +242,11 @@ def _correct(s, g, t_new, v_m, w_m, dt_total):
         s[STATE.learn_at] = t_new + g[GAIN.learn_hold_s]
     learn = t_new >= s[STATE.learn_at]
     if not math.isnan(v_m):
-        rv = _noise_variance(s, STATE.rel_var_v, g[GAIN.meas_rel_std_v],
+        rv = noise_variance(s, STATE.rel_var_v, g[GAIN.meas_rel_std_v],
                              g[GAIN.adaptive_noise_tau_s], dt_total, v_m - x[0], cov[0, 0], v_m)
         _scalar_update(x, cov, 0, v_m, rv, learn)
     if not math.isnan(w_m):
-        rw = _noise_variance(s, STATE.rel_var_omega, g[GAIN.meas_rel_std_omega],
+        rw = noise_variance(s, STATE.rel_var_omega, g[GAIN.meas_rel_std_omega],
                              g[GAIN.adaptive_noise_tau_s], dt_total, w_m - x[1], cov[1, 1], w_m)
         nu = _scalar_update(x, cov, 1, w_m, rw, learn)
         _detect_jump(s, cov, g, t_new, nu)
