@@ -381,6 +381,32 @@ def test_receive_queue_overflow_is_counted(channel, truck, services, caplog):
     assert h["frames"] + h["queue_drops"] == h["frames_read"] == burst + 1  # none silent
 
 
+def test_an_observer_behind_its_queue_does_not_call_the_inputs_stale(channel, truck, services):
+    # The observer thread held up (a busy gateway, a neighbour holding the GIL) for three
+    # times the stale time: the frames wait in the receive queue, the bus had no gap. Bus
+    # time is the frames' own, not the last frame's plus the time it waited.
+    cfg = config(channel)
+    svc = services(cfg)
+    ready, held = threading.Event(), threading.Event()
+
+    def hold_observer(reports) -> None:
+        if ready.is_set() and not held.is_set():
+            held.set()
+            time.sleep(3 * cfg.service.stale_multiple * 0.02)  # HRW's stale time x 3
+    svc.subscribe_reports(hold_observer)
+    svc.start()
+    truck.drive()
+    truck.outputs(lambda rx: all(estimates(rx, loc, STATUS_OK) for loc in LOCATIONS))
+    truck.drain()
+    ready.set()
+    assert held.wait(5.0)
+    # a second of estimates after the hold-up: the backlog, then the live ones
+    rx = truck.outputs(lambda rx: all(len(estimates(rx, loc)) >= 15 for loc in LOCATIONS))
+    for loc in LOCATIONS:
+        assert [d["EstimatorStatus"] for _, d in estimates(rx, loc)] == [STATUS_OK] * len(
+            estimates(rx, loc))
+
+
 def test_stale_inputs_make_outputs_not_available_then_recover(channel, truck, services):
     cfg = config(channel)
     svc = services(cfg)

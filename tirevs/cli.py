@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
 import sys
 from pathlib import Path
@@ -345,8 +346,13 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         text = ", ".join(f"{LEVEL_NAMES.get(lvl, lvl)} at {t:.1f} s" for t, lvl in changes)
         print(f"  {name}: warning {text or 'never changed'}")
     for name, err in res.final_errors.items():
-        print(f"  {name}: final error pressure {err['pressure_pct']:+.2f} %, radius "
-              f"{err['radius_pct']:+.3f} %, temperature {err['temperature_degc']:+.2f} degC")
+        parts = [(err["pressure_pct"], "pressure", "+.2f", "%"),
+                 (err["radius_pct"], "radius", "+.3f", "%"),
+                 (err["temperature_degc"], "temperature", "+.2f", "degC")]
+        # a quantity never published (withheld as uncertain, say) has no error to show
+        text = ", ".join(f"{q} {x:{spec}} {unit}" if math.isfinite(x) else f"{q} not published"
+                         for x, q, spec, unit in parts)
+        print(f"  {name}: final error {text}")
     return 0
 
 

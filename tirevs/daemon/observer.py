@@ -167,6 +167,7 @@ class Observer:
             if item is STOP:
                 continue  # the loop condition sees the stop event
             now_mono = clock()
+            now = None
             if item is not None:
                 on_frame(item.arbitration_id, item.data, item.timestamp,
                          is_extended=item.is_extended, is_remote=item.is_remote,
@@ -175,9 +176,15 @@ class Observer:
                 # clock either, or every later poll (and staleness) would be at nan
                 if isfinite(item.timestamp):
                     t_last, rx_last = item.timestamp, item.rx_mono_s
+                    # bus time is the frame's own: the time it waited in the queue (this
+                    # thread behind, under load) was no gap on the bus, whose later frames
+                    # are behind it in the queue
+                    now = t_last
             if t_last is not None:
-                # bus time: the last frame's time stamp plus the time since it came
-                now = t_last + (now_mono - rx_last)
+                if now is None:
+                    # nothing came within a tick: the last frame's time stamp plus the
+                    # time since it came
+                    now = t_last + (now_mono - rx_last)
                 frames = poll(now)
                 if frames:
                     self._publisher.send_later(frames)

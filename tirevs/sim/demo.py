@@ -235,6 +235,17 @@ def run_demo(config: ServiceConfig, scenario: Scenario, *, speed: float = 10.0,
         truth[row.location] = row
 
     last_level = {loc: NOT_AVAILABLE for loc in wheels}
+
+    def on_reports(reports: tuple) -> None:
+        # on the daemon's observer thread, at its bus time: what it published, when it
+        # decided, however far this loop or the daemon falls behind the wall clock
+        for r in reports:
+            lvl = r.warning
+            if lvl != last_level.get(r.location) and r.location in wheels:
+                if last_level.get(r.location) != NOT_AVAILABLE or lvl != NO_WARNING:
+                    transitions[wheels[r.location]].append((r.t_s, lvl))
+                last_level[r.location] = lvl
+    service.subscribe_reports(on_reports)
     service.start()
     try:
         next_draw = 0.0
@@ -250,11 +261,6 @@ def run_demo(config: ServiceConfig, scenario: Scenario, *, speed: float = 10.0,
                                         timestamp=t))
             except can.CanError:
                 pass
-            for loc, lvl in published.threshold.items():
-                if lvl != last_level.get(loc) and loc in wheels:
-                    if last_level.get(loc) != NOT_AVAILABLE or lvl != NO_WARNING:
-                        transitions[wheels[loc]].append((t, lvl))
-                    last_level[loc] = lvl
             if clock() - t_wall0 >= next_draw:
                 next_draw += refresh_s
                 table.draw(sim_t)
