@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import os
 import sys
 from pathlib import Path
@@ -316,7 +315,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     import dataclasses
 
     from tirevs.sim import load_scenario
-    from tirevs.sim.demo import LEVEL_NAMES, EventLines, run_demo
+    from tirevs.sim.demo import EventLines, run_demo
 
     if args.speed <= 0:
         raise TirevsError("--speed must be > 0")
@@ -340,19 +339,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             res = run_demo(cfg, sc, speed=args.speed, out=sys.stdout, events=events)
         finally:
             root.handlers = saved
-    print(f"\nsimulated {res.simulated_s:.1f} s in {res.wall_s:.1f} s; "
-          f"{res.frames_received} frames published by the daemon")
-    for name, changes in res.warnings.items():
-        text = ", ".join(f"{LEVEL_NAMES.get(lvl, lvl)} at {t:.1f} s" for t, lvl in changes)
-        print(f"  {name}: warning {text or 'never changed'}")
-    for name, err in res.final_errors.items():
-        parts = [(err["pressure_pct"], "pressure", "+.2f", "%"),
-                 (err["radius_pct"], "radius", "+.3f", "%"),
-                 (err["temperature_degc"], "temperature", "+.2f", "degC")]
-        # a quantity never published (withheld as uncertain, say) has no error to show
-        text = ", ".join(f"{q} {x:{spec}} {unit}" if math.isfinite(x) else f"{q} not published"
-                         for x, q, spec, unit in parts)
-        print(f"  {name}: final error {text}")
+    print()
+    print("\n".join(res.summary_lines()))
     return 0
 
 

@@ -53,6 +53,23 @@ class DemoResult:
     final_errors: dict[str, dict[str, float]]
     frames_received: int
 
+    def summary_lines(self) -> list[str]:
+        """The summary printed after the table: the run, each wheel's warning transitions
+        and final errors ("not published" for a quantity withheld at the end)."""
+        lines = [f"simulated {self.simulated_s:.1f} s in {self.wall_s:.1f} s; "
+                 f"{self.frames_received} frames published by the daemon"]
+        for name, changes in self.warnings.items():
+            text = ", ".join(f"{LEVEL_NAMES.get(lvl, lvl)} at {t:.1f} s" for t, lvl in changes)
+            lines.append(f"  {name}: warning {text or 'never changed'}")
+        for name, err in self.final_errors.items():
+            parts = [(err["pressure_pct"], "pressure", "+.2f", "%"),
+                     (err["radius_pct"], "radius", "+.3f", "%"),
+                     (err["temperature_degc"], "temperature", "+.2f", "degC")]
+            text = ", ".join(f"{q} {x:{spec}} {unit}" if math.isfinite(x)
+                             else f"{q} not published" for x, q, spec, unit in parts)
+            lines.append(f"  {name}: final error {text}")
+        return lines
+
 
 #: what the daemon publishes, as :func:`pgn_of` reads it: the messages of the output DBC
 #: (the address claim is a PDU1 group, sent to the global address)
