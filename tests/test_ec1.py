@@ -379,3 +379,28 @@ def test_config_keys(tmp_path):
         load_service_config(path)
     path.write_text(text.replace("  engine_reference_torque_nm: 400.0\n", ""))
     assert load_service_config(path).torque.engine_reference_torque_nm is None
+
+
+# ---------------------------------------------------------------------------- tirevs health
+
+def test_health_says_where_the_reference_torque_is_from(virtual):
+    from tirevs.daemon.health import reference_torque_lines
+
+    def lines(engine: Engine) -> list[str]:
+        return reference_torque_lines({"health": {"reference_torque": engine.reference.state()}})
+
+    waiting = Engine(with_torque(virtual, engine_reference_torque_nm=None))
+    assert lines(waiting) == ["  reference torque: unknown: the driven wheels wait for EC1; "
+                              "EC1 received 0, bad 0"]
+    engine = Engine(virtual)
+    assert lines(engine) == ["  reference torque: 400 N m from the config; EC1 received 0, "
+                             "bad 0"]
+    feed(engine, [eec1(0.0)] + bam(ec1_payload(600.0), 0.1))
+    assert engine.reference.state()["nm"] == 600.0
+    assert lines(engine) == ["  reference torque: 600 N m from EC1 (from 0x00); EC1 received 1, "
+                             "bad 0"]
+    fixed = Engine(with_torque(virtual, reference_torque_source="config"))
+    feed(fixed, [eec1(0.0)] + bam(ec1_payload(600.0), 0.1))
+    assert lines(fixed) == ["  reference torque: 400 N m from the config (reference_torque_"
+                            "source: config), EC1 gives 600 N m; EC1 received 1, bad 0"]
+    assert reference_torque_lines({"health": {}}) == []  # a daemon of an older version

@@ -336,7 +336,11 @@ def test_the_daemon_is_healthy_while_it_publishes_and_not_when_inputs_stop(
         v = wait_verdict(svc, path, healthy=True)
         assert "2/2 wheels valid" in v.reason
         assert main(["health", "--status-file", str(path)]) == 0
-        assert capsys.readouterr().out.startswith("healthy: ")
+        out = capsys.readouterr().out
+        assert out.startswith("healthy: ")
+        # where the wheel torque's scale is from: the config's 400 N m (no EC1 on this bus)
+        assert ("  reference torque: 400 N m from the config; EC1 received 0, bad 0"
+                in out.splitlines())
         doc = read_status(path)
         assert doc["pid"] == os.getpid() and doc["period_s"] == PERIOD_S
         assert doc["health"]["frames_sent"] > 0 and doc["health"]["last_sent_age_s"] < 1.0

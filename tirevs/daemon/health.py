@@ -310,6 +310,30 @@ def gate_lines(doc: Mapping[str, Any]) -> list[str]:
     return [gate_text(gates)] if gates else []
 
 
+def reference_torque_lines(doc: Mapping[str, Any]) -> list[str]:
+    """The engine reference torque in use (tirevs.engine.reftorque.ReferenceTorque.state);
+    none in a status file without it."""
+    ref = doc.get("health", {}).get("reference_torque")
+    if not isinstance(ref, Mapping):
+        return []
+    nm, origin = ref.get("nm"), ref.get("origin")
+    if origin == "ec1":
+        sender = ref.get("sender")
+        text = f"{nm:g} N m from EC1" + (f" (from 0x{sender:02X})" if isinstance(sender, int)
+                                         else "")
+    elif origin == "config":
+        text = f"{nm:g} N m from the config" + (
+            " (reference_torque_source: config)" if ref.get("override") else "")
+        last = ref.get("ec1_last_nm")
+        if isinstance(last, (int, float)):
+            text += f", EC1 gives {last:g} N m"
+    else:
+        text = "unknown: the driven wheels wait for EC1"
+    if ref.get("decoded"):
+        text += f"; EC1 received {ref.get('ec1_received', 0)}, bad {ref.get('ec1_bad', 0)}"
+    return [f"  reference torque: {text}"]
+
+
 def health_report(path: str | Path, max_age_s: float | None = None
                   ) -> tuple[HealthVerdict, list[str]]:
     """What ``tirevs health`` prints: the verdict on the status file ``path``
@@ -317,7 +341,7 @@ def health_report(path: str | Path, max_age_s: float | None = None
     verdict = check_status_file(path, max_age_s=max_age_s)
     try:
         doc = read_status(path)
-        lines = calibration_lines(doc) + gate_lines(doc)
+        lines = calibration_lines(doc) + gate_lines(doc) + reference_torque_lines(doc)
     except (OSError, TirevsError):
         lines = []  # the verdict says what is wrong with the file
     return verdict, lines

@@ -266,7 +266,9 @@ class Observer:
             self._publish_snapshot(now)
 
     def _snapshot_stats(self) -> None:
-        self.stats = {**self._engine.stats.as_dict(), "gates": self._engine.gate_summary()}
+        engine = self._engine
+        self.stats = {**engine.stats.as_dict(), "gates": engine.gate_summary(),
+                      "reference_torque": engine.reference.state()}
 
     def _publish_snapshot(self, now: float) -> None:
         self._snapshot_stats()

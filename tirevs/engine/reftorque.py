@@ -180,6 +180,18 @@ class ReferenceTorque:
     def _in_use(self) -> str:
         return f"{self.nm:g} N m" if self.nm == self.nm else "unknown"
 
+    def state(self) -> dict:
+        """The reference torque for the status file (JSON: None for unknown): its value
+        [N m], where it is from (``ec1``, ``config``, ``none``), EC1's sender and count, the
+        bad EC1 sessions, and EC1's last value where the config overrides it."""
+        def num(x: float) -> float | None:
+            return x if x == x else None
+        return {"nm": num(self.nm), "origin": self.origin, "override": self.override,
+                "sender": self.sender if self.sender >= 0 else None,
+                "ec1_received": self.received, "ec1_bad": sum(self.bad.values()),
+                "ec1_last_nm": num(self.last_ec1_nm) if self.override else None,
+                "decoded": self.enabled}
+
     def describe(self, t0_s: float) -> str:
         """One line on the reference torque over a replay starting at ``t0_s`` ("": nothing
         to say: no EC1 seen and the config's value used throughout)."""
