@@ -103,6 +103,8 @@ class Engine:
                                   np.zeros(1, dtype=np.uint8), np.zeros(1, dtype=np.uint64))
         self._one_call = (*self._kernel_args, *self._one, 0, math.inf, math.inf)
         self._load_compiled()
+        #: the one-frame call's compiled version, its argument types resolved once
+        self._ingest_one = kernel.compiled_entry(kernel.ingest, self._one_call)
 
     def reconfigure(self, config: ServiceConfig) -> None:
         """Take the reloadable parts of ``config`` (the daemon's ``RELOADABLE``): the output
@@ -140,7 +142,7 @@ class Engine:
             one.arbitration_id[0] = arbitration_id
             one.length[0] = len(data)
             one.payload[0] = int.from_bytes(data, "little")
-            k, why = kernel.ingest(*self._one_call)
+            k, why = self._ingest_one(*self._one_call)
             # the sender-change check and, for a frame the kernel leaves to Python, _after_kernel's
             # work inline, from the values at hand: this runs for every frame
             unchanged = self._sender_changes[0] == self.inputs.sender_changes_logged

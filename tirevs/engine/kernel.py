@@ -458,6 +458,15 @@ def _ingest(bank, state, frames, k0, poll_at, idle_s):
 # Each takes the fields of its structures flat, in the structures' order:
 # ``ingest(*bank, *state, *frames, k0, poll_at, idle_s)``.
 
+def compiled_entry(dispatcher, args: tuple):
+    """The compiled version of ``dispatcher`` for the types of ``args`` (loaded from the
+    cache or compiled now), to be called without the dispatcher's resolution of the
+    argument types (about 1 us of :func:`ingest`'s 19 arguments, a call costs 2-3 us).
+    Only for calls whose arrays keep the types of those in ``args``: the entry unboxes
+    them unchecked (numbers are converted: a float argument takes an int)."""
+    return dispatcher.compile(tuple(dispatcher.typeof_pyval(a) for a in args))
+
+
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def ingest(kinds, states, params, gains, meas, active, clock, slots, fields, wheels, counts,
            checks, t, arbitration_id, length, payload, k0, poll_at, idle_s):

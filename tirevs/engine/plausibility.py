@@ -16,6 +16,7 @@ from numba import njit
 
 from tirevs import model
 from tirevs.datatypes import Estimate
+from tirevs.engine.kernel import compiled_entry
 from tirevs.engine.report import ALL_OK, Quantities, Reason
 from tirevs.estimators import ekf, ekf_mass, freeroll
 from tirevs.estimators.base import Estimator, layout
@@ -165,6 +166,10 @@ class Plausibility:
         rec[REC.i_p_var:REC.i_tp_cov + 1] = -1.0
         self.rec = rec
         self._est: Estimator | None = None  # the estimator whose row rec's indices read
+        #: _check compiled for the types of (rec, prm, _check_row), called without the
+        #: dispatcher (once per report: a microsecond less); a grown rec has rec's type
+        self._check = _check
+        self._check_row: np.ndarray | None = None
 
     @property
     def last(self) -> Quantities:
@@ -210,8 +215,12 @@ class Plausibility:
         (:func:`standard_deviations`, read from its state row in the same compiled call);
         returns the reasons and the pressure's standard deviation [kPa]."""
         row = est.kernel()[1] if est is self._est else self._row(est, e)
-        code = _check(self.rec, self.prm, row, now, e.v_mps, e.temperature_degc,
-                      e.pressure_pa, e.radius_m, e.crr, update)
+        if row is not self._check_row:  # (a new estimator, or its state replaced)
+            self._check_row = row
+            self._check = compiled_entry(_check, (self.rec, self.prm, row, 0.0, 0.0, 0.0,
+                                                  0.0, 0.0, 0.0, True))
+        code = self._check(self.rec, self.prm, row, now, e.v_mps, e.temperature_degc,
+                           e.pressure_pa, e.radius_m, e.crr, update)
         if code < 0:
             code = self._grown(now, e, row, update)
         return _QUANTITIES[code], self.rec.item(_SD_P)

@@ -15,6 +15,8 @@ from tirevs.engine.report import (
     Quantities,
     Reason,
     WheelReport,
+    frozen_builder,
+    new_report,
     quality_from_sd,
 )
 from tirevs.engine.stats import EngineStats
@@ -33,16 +35,20 @@ _NO_SD = (NAN, NAN, NAN, NAN)
 #: the reasons the per-report path compares with (a module's name, not the enum's lookup)
 _OK = Reason.OK
 _OUT_OF_BOUNDS = Reason.OUT_OF_BOUNDS
+_WAITING = Reason.WAITING
+#: the Quantities of a wheel not valid, by its reason
+_ALL_OF = {reason: Quantities.all(reason) for reason in Reason}
+_new_estimate = frozen_builder(Estimate)
 
 
 def _published(e: Estimate, q: Quantities) -> Estimate:
     """``e`` with nan in place of every quantity not available."""
-    ok = Reason.OK
-    return Estimate(e.t_s, e.v_mps, e.omega_radps,
-                    e.temperature_degc if q.temperature is ok else NAN,
-                    e.pressure_pa if q.pressure is ok else NAN,
-                    e.radius_m if q.radius is ok else NAN,
-                    e.crr if q.crr is ok else NAN, e.valid)
+    ok = _OK
+    return _new_estimate(e.t_s, e.v_mps, e.omega_radps,
+                         e.temperature_degc if q.temperature is ok else NAN,
+                         e.pressure_pa if q.pressure is ok else NAN,
+                         e.radius_m if q.radius is ok else NAN,
+                         e.crr if q.crr is ok else NAN, e.valid)
 
 
 def _frame_budget(config: ServiceConfig) -> TokenBucket:
@@ -183,13 +189,14 @@ class Publisher:
         else:
             if monitor and e.valid and wh.started:
                 wh.checks.check(now_s, e, _NO_SD, update=True)  # the twin keeps time
-            q = Quantities.all(reason if reason is not _OK else Reason.WAITING)
+            q = _ALL_OF[reason if reason is not _OK else _WAITING]
             quality = 7
             pressure_ok = False
         level = wh.monitor.level if pressure_ok else NOT_AVAILABLE
-        return WheelReport(now_s, wh.cfg.name, wh.cfg.location, e, valid, reason, level,
-                           wh.monitor.loss_fraction, quality, q,
-                           None if e is raw else raw), changed
+        cfg = wh.cfg
+        return new_report(now_s, cfg.name, cfg.location, e, valid, reason, level,
+                          wh.monitor.loss_fraction, quality, q,
+                          None if e is raw else raw), changed
 
     def _due(self, now_s: float) -> list[OutFrame]:
         frames: list[OutFrame] = []

@@ -3,8 +3,10 @@ their TIREVS_EST status codes, the wheel report, the frames to send."""
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -152,7 +154,62 @@ def quality_from_sd(sd_bar: float) -> int:
     """TIREVS_EST quality 0-5 from the pressure standard deviation (7 if unknown)."""
     if not math.isfinite(sd_bar):
         return 7
-    for q, limit in ((5, 0.005), (4, 0.01), (3, 0.02), (2, 0.05), (1, 0.1)):
-        if sd_bar <= limit:
-            return q
+    # (once per published report: the limits spelled out)
+    if sd_bar <= 0.005:
+        return 5
+    if sd_bar <= 0.01:
+        return 4
+    if sd_bar <= 0.02:
+        return 3
+    if sd_bar <= 0.05:
+        return 2
+    if sd_bar <= 0.1:
+        return 1
     return 0
+
+
+def frozen_builder(cls: type) -> Callable[..., object]:
+    """A constructor of the frozen slots dataclass ``cls`` taking every field
+    positionally: the slots set through their descriptors, not by the generated
+    ``__init__``'s ``object.__setattr__`` per field (half its cost; the same instance).
+    For the publisher's reports and estimates, built at the estimate rate."""
+    setters = tuple(getattr(cls, f.name).__set__ for f in dataclasses.fields(cls))
+    new = object.__new__
+    if len(setters) == 8:
+        s0, s1, s2, s3, s4, s5, s6, s7 = setters
+
+        def build8(a0, a1, a2, a3, a4, a5, a6, a7):
+            r = new(cls)
+            s0(r, a0)
+            s1(r, a1)
+            s2(r, a2)
+            s3(r, a3)
+            s4(r, a4)
+            s5(r, a5)
+            s6(r, a6)
+            s7(r, a7)
+            return r
+        return build8
+    if len(setters) == 11:
+        s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10 = setters
+
+        def build11(a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10):
+            r = new(cls)
+            s0(r, a0)
+            s1(r, a1)
+            s2(r, a2)
+            s3(r, a3)
+            s4(r, a4)
+            s5(r, a5)
+            s6(r, a6)
+            s7(r, a7)
+            s8(r, a8)
+            s9(r, a9)
+            s10(r, a10)
+            return r
+        return build11
+    raise ValueError(f"{cls.__name__}: {len(setters)} fields, no builder")
+
+
+#: :class:`WheelReport` (every field, in order), as the publisher builds it
+new_report = frozen_builder(WheelReport)

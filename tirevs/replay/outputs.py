@@ -60,33 +60,33 @@ def output_paths(log_paths: Sequence[str | os.PathLike], out_dir: str | os.PathL
     return result
 
 
-def _fmt(x: float, spec: str) -> str:
-    return format(x, spec) if math.isfinite(x) else ""
-
-
 def csv_row(r: WheelReport) -> str:
+    """One row of the estimates CSV (once per wheel and published estimate: the columns
+    formatted inline; ``x - x == 0.0`` is ``math.isfinite(x)`` for a float)."""
     e = r.estimate
     name = _csv_text(r.name)
     reason = _REASON_TEXT.get(r.reason) or _csv_text(r.reason)
-    if r.valid and math.isfinite(e.pressure_pa + e.temperature_degc + e.radius_m + e.crr
-                                 + r.loss_fraction + e.v_mps + e.omega_radps):
+    if not r.valid:
+        return (f"{r.t_s:.6f},{name},{r.location},0,{reason},,,,,{level_name(r.warning)},"
+                f"{r.warning},,{r.quality},,,{_not_valid_text(r.reason)}\n")
+    q = r.quantities
+    if math.isfinite(e.pressure_pa + e.temperature_degc + e.radius_m + e.crr
+                     + r.loss_fraction + e.v_mps + e.omega_radps):
         # the common case in one format (a sum is finite only if every term is)
-        q = r.quantities
         return (f"{r.t_s:.6f},{name},{r.location},1,{reason},"
                 f"{e.pressure_pa / 1000.0:.3f},{e.temperature_degc:.3f},{e.radius_m:.6f},"
                 f"{e.crr:.7f},{level_name(r.warning)},{r.warning},{r.loss_fraction:.5f},"
                 f"{r.quality},{e.v_mps:.4f},{e.omega_radps:.4f},"
                 f"{_ALL_OK_TEXT if q is ALL_OK else _quantities(q)}\n")
-    if r.valid:
-        vals = (_fmt(e.pressure_pa / 1000.0, ".3f"), _fmt(e.temperature_degc, ".3f"),
-                _fmt(e.radius_m, ".6f"), _fmt(e.crr, ".7f"), _fmt(r.loss_fraction, ".5f"),
-                _fmt(e.v_mps, ".4f"), _fmt(e.omega_radps, ".4f"))
-    else:
-        vals = ("",) * 7
-    return (f"{r.t_s:.6f},{name},{r.location},{1 if r.valid else 0},{reason},"
-            f"{vals[0]},{vals[1]},{vals[2]},{vals[3]},{level_name(r.warning)},{r.warning},"
-            f"{vals[4]},{r.quality},{vals[5]},{vals[6]},"
-            f"{_quantities(r.quantities if r.valid else Quantities.all(r.reason))}\n")
+    p, t, rad, c = e.pressure_pa / 1000.0, e.temperature_degc, e.radius_m, e.crr
+    loss, v, w = r.loss_fraction, e.v_mps, e.omega_radps
+    return (f"{r.t_s:.6f},{name},{r.location},1,{reason},"
+            f"{f'{p:.3f}' if p - p == 0.0 else ''},{f'{t:.3f}' if t - t == 0.0 else ''},"
+            f"{f'{rad:.6f}' if rad - rad == 0.0 else ''},"
+            f"{f'{c:.7f}' if c - c == 0.0 else ''},{level_name(r.warning)},{r.warning},"
+            f"{f'{loss:.5f}' if loss - loss == 0.0 else ''},{r.quality},"
+            f"{f'{v:.4f}' if v - v == 0.0 else ''},{f'{w:.4f}' if w - w == 0.0 else ''},"
+            f"{_quantities(q)}\n")
 
 
 #: the availability columns of the common case, every quantity published
@@ -104,6 +104,17 @@ def _quantities(q: Quantities) -> str:
     if text is None:
         flags = ",".join("1" if r == "ok" else "0" for r in q)
         text = _QUANTITIES_TEXT[q] = flags + "," + ",".join(_csv_text(r) for r in q)
+    return text
+
+
+#: the availability and reason columns of a row not valid, by its reason
+_NOT_VALID_TEXT: dict[Reason, str] = {}
+
+
+def _not_valid_text(reason: Reason) -> str:
+    text = _NOT_VALID_TEXT.get(reason)
+    if text is None:
+        text = _NOT_VALID_TEXT[reason] = _quantities(Quantities.all(reason))
     return text
 
 

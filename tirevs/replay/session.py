@@ -27,7 +27,7 @@ from tirevs.engine.engine import (
     WheelReport,
 )
 from tirevs.engine.kernel import IDLE
-from tirevs.engine.report import NAMES, Reason
+from tirevs.engine.report import ALL_OK, NAMES, Reason
 from tirevs.j1939.ids import INPUT_NAMES, INPUT_PGNS, PGN_EEC1, PGN_ETC2, PGN_ID_MASK
 from tirevs.logs import FrameBatch, LogReader, open_log
 from tirevs.logs.candump import format_candump_line
@@ -40,6 +40,8 @@ __all__ = ["IDLE_POLLS_MAX_S", "LogReplay", "ReplayJob", "ReplayOptions", "repla
 
 #: the daemon's idle polls are replayed for at most this long after the last input [s]
 IDLE_POLLS_MAX_S = GAP_RESEED_S
+#: (the reason compared with once per quantity and row: a module's name)
+_OK = Reason.OK
 
 
 @dataclasses.dataclass(frozen=True)
@@ -284,8 +286,9 @@ class LogReplay:
         for f in out:
             write_log(format_candump_line(f.t_s, f.arbitration_id, f.data, True,
                                           channel=channel))
-            sent[f.kind] += 1
-            if f.kind == "estimate":
+            kind = f.kind
+            sent[kind] += 1
+            if kind == "estimate":
                 has_est = True
         if has_est:
             t_rep, reps = self.engine.last_reports
@@ -296,9 +299,16 @@ class LogReplay:
             for r in reps:
                 write_csv(csv_row(r))
                 if r.valid:
-                    for i, reason in enumerate(r.quantities):
-                        if reason is Reason.OK:
-                            available[i] += 1
+                    q = r.quantities
+                    if q is ALL_OK:
+                        available[0] += 1
+                        available[1] += 1
+                        available[2] += 1
+                        available[3] += 1
+                    else:
+                        for i, reason in enumerate(q):
+                            if reason is _OK:
+                                available[i] += 1
             self.rows += len(reps)
             if self.series is not None:
                 for r in reps:
