@@ -127,6 +127,8 @@ class Admission:
                                           (0, c.fields) for c in ctx_slots)]),
                                       len(wheel_speeds), len(checks))
         self.clock = self.state.clock[0]
+        # gates.holding on this table, without the dispatcher (once per report while held)
+        self._holding = kernel.compiled_entry(gates.holding, (self.state.checks, 0, 0.0))
         self._init_clock(config)
         pinned = {INPUT_PGNS[name]: sa for name, sa in config.input_sources.items()}
         abs_ref = config.calibration.absolute_reference
@@ -223,7 +225,7 @@ class Admission:
         ``index`` at bus time ``t_s``, or -1."""
         if not t_s < self.clock["held_until"]:
             return -1
-        return gates.holding(self.state.checks, int(self.state.wheels[index]["gates"]), t_s)
+        return self._holding(self.state.checks, int(self.state.wheels[index]["gates"]), t_s)
 
     def slot_of_wheel(self, pgn: int, source_address: int | None) -> int:
         """The slot a wheel's speed message comes in (its sender's own, or the usual)."""

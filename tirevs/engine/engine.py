@@ -105,6 +105,8 @@ class Engine:
         self._load_compiled()
         #: the one-frame call's compiled version, its argument types resolved once
         self._ingest_one = kernel.compiled_entry(kernel.ingest, self._one_call)
+        #: (the compiled call, t, arb, length, payload) of the last run of frames ingested
+        self._run: tuple | None = None
 
     def reconfigure(self, config: ServiceConfig) -> None:
         """Take the reloadable parts of ``config`` (the daemon's ``RELOADABLE``): the output
@@ -173,11 +175,19 @@ class Engine:
         clock = self.inputs.clock
         n = t.shape[0]
         check_idle = False
+        if self._run is None or self._run[1] is not t or self._run[2] is not arb \
+                or self._run[3] is not length or self._run[4] is not payload:
+            # a new run (replay calls again with the same arrays between its polls): the
+            # compiled call for its arrays' types, resolved once
+            self._run = (kernel.compiled_entry(kernel.ingest, (
+                *self._kernel_args, t, arb, length, payload, 0, 0.0, 0.0)),
+                t, arb, length, payload)
+        ingest = self._run[0]
         while k < n:
             if check_idle and t[k] > clock["last_t"] + idle_s:
                 return k, Stop.IDLE
-            k, why = kernel.ingest(*self._kernel_args, t, arb, length, payload, k,
-                                   self.publisher.next_poll_s if polls else math.inf, idle_s)
+            k, why = ingest(*self._kernel_args, t, arb, length, payload, k,
+                            self.publisher.next_poll_s if polls else math.inf, idle_s)
             k, why = self._after_kernel(t, arb, length, payload, k, why, polls)
             if why is not None:
                 return k, why
