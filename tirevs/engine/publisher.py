@@ -16,6 +16,7 @@ from tirevs.engine.report import (
     Reason,
     WheelReport,
     frozen_builder,
+    new_frame,
     new_report,
     quality_from_sd,
 )
@@ -86,6 +87,7 @@ class Publisher:
         self.on_warning = on_warning
         out = config.output
         self._out_kw = {"source_address": out.source_address, "priority": out.priority}
+        self._sa, self._priority = out.source_address, out.priority
         self.claimer = AddressClaimer(out.name, out.source_address) if out.address_claim \
             else None
         self._claim_started = False
@@ -245,13 +247,14 @@ class Publisher:
             # int(r.status), without its lookups
             arb, data = self.codec.encode_estimate(
                 wh.cfg.location, e.pressure_pa, e.temperature_degc, e.radius_m, e.crr,
-                0 if p is _OK else _STATUS_OF[p], r.quality, wh.counter, **self._out_kw)
+                0 if p is _OK else _STATUS_OF[p], r.quality, wh.counter,
+                source_address=self._sa, priority=self._priority)
         else:
             arb, data = self.codec.encode_estimate(
                 wh.cfg.location, NAN, NAN, NAN, NAN, _STATUS_OF[r.reason], r.quality,
-                wh.counter, **self._out_kw)
+                wh.counter, source_address=self._sa, priority=self._priority)
         self.stats.estimates_sent += 1
-        return OutFrame(now, arb, data, "estimate")
+        return new_frame(now, arb, data, "estimate")
 
     def _tire_frames(self, now: float, wh: Wheel, r: WheelReport) -> list[OutFrame]:
         e = r.estimate

@@ -172,9 +172,20 @@ def frozen_builder(cls: type) -> Callable[..., object]:
     """A constructor of the frozen slots dataclass ``cls`` taking every field
     positionally: the slots set through their descriptors, not by the generated
     ``__init__``'s ``object.__setattr__`` per field (half its cost; the same instance).
-    For the publisher's reports and estimates, built at the estimate rate."""
+    For the publisher's reports, estimates and frames, built at the estimate rate."""
     setters = tuple(getattr(cls, f.name).__set__ for f in dataclasses.fields(cls))
     new = object.__new__
+    if len(setters) == 4:
+        s0, s1, s2, s3 = setters
+
+        def build4(a0, a1, a2, a3):
+            r = new(cls)
+            s0(r, a0)
+            s1(r, a1)
+            s2(r, a2)
+            s3(r, a3)
+            return r
+        return build4
     if len(setters) == 8:
         s0, s1, s2, s3, s4, s5, s6, s7 = setters
 
@@ -211,5 +222,7 @@ def frozen_builder(cls: type) -> Callable[..., object]:
     raise ValueError(f"{cls.__name__}: {len(setters)} fields, no builder")
 
 
-#: :class:`WheelReport` (every field, in order), as the publisher builds it
+#: :class:`WheelReport` and :class:`OutFrame` (every field, in order), as the publisher
+#: builds them
 new_report = frozen_builder(WheelReport)
+new_frame = frozen_builder(OutFrame)

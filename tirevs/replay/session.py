@@ -294,21 +294,21 @@ class LogReplay:
             t_rep, reps = self.engine.last_reports
             if t_rep != out[0].t_s:
                 reps = self.engine.report(out[0].t_s)
-            write_csv = self._write_csv
             available = self.available
+            all_ok = 0
             for r in reps:
-                write_csv(csv_row(r))
                 if r.valid:
                     q = r.quantities
                     if q is ALL_OK:
-                        available[0] += 1
-                        available[1] += 1
-                        available[2] += 1
-                        available[3] += 1
+                        all_ok += 1
                     else:
                         for i, reason in enumerate(q):
                             if reason is _OK:
                                 available[i] += 1
+            if all_ok:
+                for i in range(len(available)):
+                    available[i] += all_ok
+            self._write_csv("".join([csv_row(r) for r in reps]))
             self.rows += len(reps)
             if self.series is not None:
                 for r in reps:
