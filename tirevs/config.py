@@ -32,10 +32,28 @@ from tirevs.yamlload import (  # noqa: F401  (read_yaml, load_dataclass: re-expo
 
 def load_model_params(path: str | Path | None = None, overrides: Mapping[str, Any] | None = None,
                       ) -> ModelParams:
-    """Model parameters from a YAML file (default: ``configs/paper-truck.yaml``)."""
+    """Model parameters from a YAML file (default: ``configs/paper-truck.yaml``); a file
+    read before without overrides and not changed since is not parsed again (an engine
+    asks three times; the parameters are frozen)."""
     path = Path(path) if path is not None else CONFIG_DIR / "paper-truck.yaml"
+    key = None
+    if not overrides:
+        try:
+            st = path.stat()
+            key = (str(path), st.st_mtime_ns, st.st_size)
+        except OSError:
+            pass  # read_yaml_mapping says what is wrong
+        if key in _PARAMS_READ:
+            return _PARAMS_READ[key]
     merged = read_yaml_mapping(path, overrides, expected="a mapping of parameters")
-    return load_dataclass(ModelParams, merged, str(path))
+    params = load_dataclass(ModelParams, merged, str(path))
+    if key is not None:
+        _PARAMS_READ[key] = params
+    return params
+
+
+#: the parameters read by load_model_params, by (path, modification time, size)
+_PARAMS_READ: dict[tuple[str, int, int], ModelParams] = {}
 
 
 # ---------------------------------------------------------------------------------------------

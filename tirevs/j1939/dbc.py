@@ -240,8 +240,27 @@ def as_paths(paths: PathLike | Iterable[PathLike]) -> list[str]:
     return [os.fspath(p) for p in paths]
 
 
+#: the databases loaded, by (path, modification time, size): an engine reads the inputs',
+#: outputs' and context files (the context twice), a replay builds an engine per log; the
+#: databases are only read (layouts compiled from them)
+_LOADED: dict[tuple[str, int, int], cantools.database.can.Database] = {}
+
+
 def load_dbc(path: str) -> cantools.database.can.Database:
-    """Load one DBC file strictly; a :class:`DbcError` of one line names it and the problem."""
+    """Load one DBC file strictly; a :class:`DbcError` of one line names it and the problem.
+    A file loaded before and not changed since is not parsed again."""
+    try:
+        st = os.stat(path)
+    except OSError as exc:
+        raise DbcError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+    key = (os.fspath(path), st.st_mtime_ns, st.st_size)
+    db = _LOADED.get(key)
+    if db is None:
+        db = _LOADED[key] = _parse_dbc(path)
+    return db
+
+
+def _parse_dbc(path: str) -> cantools.database.can.Database:
     try:
         db = cantools.database.load_file(
             path, database_format="dbc", strict=True, frame_id_mask=PGN_ID_MASK
