@@ -464,7 +464,23 @@ def compiled_entry(dispatcher, args: tuple):
     argument types (about 1 us of :func:`ingest`'s 19 arguments, a call costs 2-3 us).
     Only for calls whose arrays keep the types of those in ``args``: the entry unboxes
     them unchecked (numbers are converted: a float argument takes an int)."""
-    return dispatcher.compile(tuple(dispatcher.typeof_pyval(a) for a in args))
+    return dispatcher.compile(tuple(_type_of(dispatcher, a) for a in args))
+
+
+#: numba's types of the arrays seen by compiled_entry, by what makes them (numba types a
+#: record dtype anew each time: half a millisecond)
+_ARRAY_TYPES: dict[tuple, object] = {}
+
+
+def _type_of(dispatcher, a):
+    if not isinstance(a, np.ndarray):
+        return dispatcher.typeof_pyval(a)
+    f = a.flags
+    key = (a.dtype, a.ndim, f.c_contiguous, f.f_contiguous, f.writeable, f.aligned)
+    t = _ARRAY_TYPES.get(key)
+    if t is None:
+        t = _ARRAY_TYPES[key] = dispatcher.typeof_pyval(a)
+    return t
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
