@@ -1,7 +1,9 @@
 """What the daemon costs per frame, and what rate it sustains on the virtual bus.
 
 Run from anywhere: ``python benchmarks/bench_daemon.py [--seconds S]``. Prints figures and
-makes no assertions.
+makes no assertions. ``--against TREE`` prints only (a)'s medians beside those of another
+checkout (e.g. ``git worktree add --detach /tmp/old cd96b77``, the tree before the package's
+restructure), the two run in turn on the same frames.
 
 (a) Per-frame cost of the path the observer thread runs, ``Engine.on_frame`` followed by
     ``Engine.poll`` (decode, J1939 rules, estimator update for both monitored wheels,
@@ -339,15 +341,86 @@ def end_to_end(seconds: float, *, filters: bool, rate: float | None = BUS_FRAMES
         print(f"      service threads: {', '.join(per_thread)}")
 
 
+#: the per-frame run of ``--against``, in a tree of its own (the current layout's engine or
+#: the one before the restructure): the medians [us] of the frames with no output and of
+#: those with outputs, over the frames of the pickle file argv[1], after a warm-up run
+_PER_FRAME_CHILD = r"""
+import pickle, statistics, sys, time
+from pathlib import Path
+from tirevs.config import load_service_config
+try:
+    from tirevs.engine.engine import Engine
+except ImportError:  # the layout before the restructure
+    from tirevs.engine import Engine
+cfg = load_service_config(Path("configs/paper-truck-virtual.yaml"))
+with open(sys.argv[1], "rb") as f:
+    frames = pickle.load(f)
+warm = Engine(cfg)
+for t, arb, data in frames[: len(frames) // 4]:
+    warm.on_frame(arb, data, t)
+    warm.poll(t)
+engine = Engine(cfg)
+on_frame, poll, clock = engine.on_frame, engine.poll, time.perf_counter_ns
+quiet, sending = [], []
+for t, arb, data in frames:
+    t0 = clock()
+    on_frame(arb, data, t, is_extended=True, is_remote=False, is_error=False, is_fd=False)
+    out = poll(t)
+    dt = clock() - t0
+    (sending if out else quiet).append(dt)
+print(statistics.median(quiet) / 1e3, statistics.median(sending) / 1e3)
+"""
+
+
+def against(tree: Path, duration_s: float, rounds: int) -> None:
+    """The per-frame medians of this tree and of ``tree`` (another checkout, e.g. a
+    ``git worktree`` of an older commit) on the same frames, each run in a process of its
+    own with its tree first on ``sys.path``, the two in turn for ``rounds`` rounds (a load
+    change on the machine hits both alike); the medians of the rounds and their ratio."""
+    import pickle
+    import subprocess
+    import tempfile
+
+    frames = input_frames(duration_s)
+    trees = {"this": ROOT, "other": tree.resolve()}
+    got: dict[str, list[tuple[float, float]]] = {name: [] for name in trees}
+    with tempfile.NamedTemporaryFile(suffix=".pickle") as f:
+        pickle.dump(frames, f)
+        f.flush()
+        for _ in range(rounds):
+            for name, root in trees.items():
+                run = subprocess.run([sys.executable, "-c", _PER_FRAME_CHILD, f.name],
+                                     cwd=root, env={**os.environ, "PYTHONPATH": str(root)},
+                                     capture_output=True, text=True, check=True)
+                quiet, sending = map(float, run.stdout.split())
+                got[name].append((quiet, sending))
+    print(f"(a') per input frame, this tree ({ROOT}) against {trees['other']}: {len(frames)} "
+          f"frames = {duration_s:g} s of bus time, medians of {rounds} rounds in turn")
+    for i, kind in enumerate(("frames with no output", "frames with outputs")):
+        this = statistics.median(r[i] for r in got["this"])
+        other = statistics.median(r[i] for r in got["other"])
+        per_round = statistics.median(a[i] / b[i] for a, b in zip(got["this"], got["other"]))
+        print(f"    {kind:22s} this {this:6.2f} us, other {other:6.2f} us: "
+              f"x{this / other:.3f} (per round x{per_round:.3f})")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=10.0,
                         help="length of the end-to-end runs [s] (default: %(default)s)")
     parser.add_argument("--bus-seconds", type=float, default=120.0,
                         help="bus time of the per-frame run [s] (default: %(default)s)")
+    parser.add_argument("--against", type=Path, metavar="TREE",
+                        help="only the per-frame medians, of this tree and of TREE (another "
+                        "checkout of tirevs) in turn")
+    parser.add_argument("--rounds", type=int, default=5,
+                        help="rounds of --against (default: %(default)s)")
     args = parser.parse_args(argv)
     print(f"python {sys.version.split()[0]}, python-can {can.__version__}, "
           f"cantools {cantools.__version__}")
+    if args.against is not None:
+        against(args.against, args.bus_seconds, args.rounds)
+        return 0
     bench_per_frame(args.bus_seconds)
     print(f"(b) end to end on the virtual bus, {BUS_FRAMES_PER_S} frames/s offered for "
           f"{args.seconds:g} s")

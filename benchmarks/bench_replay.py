@@ -1,6 +1,9 @@
 """Replay throughput against python-can's own log reader, measured in the same run.
 
 Run from anywhere: ``python benchmarks/bench_replay.py [--minutes 60] [--keep DIR]``.
+``--against TREE [--log LOG ...]`` prints instead the replay times of this tree beside those
+of another checkout (e.g. ``git worktree add --detach /tmp/old cd96b77``, the tree before the
+package's restructure), the two run in turn on the same logs.
 
 It writes (into a temporary folder, removed at the end unless ``--keep``) a ``candump -L``
 log of an hour of J1939 traffic at about 357 frames/s, 1.29 million frames: the tirevs
@@ -28,6 +31,7 @@ each counts, so that a load change on the machine hits all of them alike.
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import sys
 import tempfile
@@ -159,11 +163,70 @@ def engine_only(config, log: Path) -> tuple[list, callable]:
     return frames, run
 
 
+#: the replay of ``--against``, in a tree of its own: ``tirevs.replay.replay`` of the log
+#: argv[2] with the tree's config argv[1], once to load the compiled code and read the files,
+#: then argv[3] times: (wall, CPU) seconds of each
+_REPLAY_CHILD = r"""
+import json, shutil, sys, tempfile, time
+from pathlib import Path
+from tirevs.config import load_service_config
+from tirevs.replay import replay
+config = load_service_config(Path(sys.argv[1]))
+log, n = Path(sys.argv[2]), int(sys.argv[3])
+out = Path(tempfile.mkdtemp())
+replay(config, [log], out_dir=out)
+runs = []
+for _ in range(n):
+    wall, cpu = time.perf_counter(), time.process_time()
+    replay(config, [log], out_dir=out)
+    runs.append((time.perf_counter() - wall, time.process_time() - cpu))
+shutil.rmtree(out)
+print(json.dumps(runs))
+"""
+
+
+def against(tree: Path, logs: list[Path], config: str, rounds: int) -> None:
+    """The replay of each log by this tree and by ``tree`` (another checkout), each in a
+    process of its own with its tree first on ``sys.path`` and its own ``config`` (a path
+    relative to the tree), in turn for ``rounds`` rounds of 3 replays; the medians of the
+    CPU times (``time.process_time``: the least sensitive to other processes on the
+    machine) and of the wall times, and the ratios this / other."""
+    import json
+    import statistics
+    import subprocess
+
+    trees = {"this": ROOT, "other": tree.resolve()}
+    print(f"replay, this tree ({ROOT}) against {trees['other']}, {config}, "
+          f"{rounds} rounds in turn")
+    for log in logs:
+        got: dict[str, list[tuple[float, float]]] = {name: [] for name in trees}
+        for _ in range(rounds):
+            for name, root in trees.items():
+                run = subprocess.run(
+                    [sys.executable, "-c", _REPLAY_CHILD, config, str(log.resolve()), "3"],
+                    cwd=root, env={**os.environ, "PYTHONPATH": str(root)},
+                    capture_output=True, text=True, check=True)
+                got[name].extend(json.loads(run.stdout))
+        line = f"  {log.name}:"
+        for i, kind in ((1, "CPU"), (0, "wall")):
+            this = statistics.median(r[i] for r in got["this"])
+            other = statistics.median(r[i] for r in got["other"])
+            line += f" {kind} this {this:.3f} s, other {other:.3f} s (x{this / other:.3f});"
+        print(line.rstrip(";"))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--minutes", type=float, default=60.0, help="log length")
     parser.add_argument("--repeat", type=int, default=2, help="rounds of measurements")
     parser.add_argument("--keep", type=Path, help="keep the log and outputs in this folder")
+    parser.add_argument("--against", type=Path, metavar="TREE",
+                        help="only the replay times of this tree and of TREE (another checkout "
+                        "of tirevs) in turn, --repeat rounds (at least 5)")
+    parser.add_argument("--log", type=Path, action="append", default=[],
+                        help="with --against: replay this log as well (repeatable)")
+    parser.add_argument("--config", default="configs/paper-truck-virtual.yaml",
+                        help="with --against: the config, relative to each tree")
     args = parser.parse_args(argv)
 
     import can
@@ -178,6 +241,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"log: {frames} frames, {log.stat().st_size / 1e6:.1f} MB, "
               f"{frames / (args.minutes * 60):.0f} frames/s of bus time, "
               f"written in {time.perf_counter() - start:.1f} s")
+        if args.against is not None:
+            against(args.against, [log, *args.log], args.config, max(args.repeat, 5))
+            return 0
         config = load_service_config(CONFIG)
         inputs, engine_run = engine_only(config, log)
         replay(config, [log], out_dir=work / "out")  # load the compiled estimator once

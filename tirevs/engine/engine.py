@@ -188,6 +188,9 @@ class Engine:
                 return k, Stop.IDLE
             k, why = ingest(*self._kernel_args, t, arb, length, payload, k,
                             self.publisher.next_poll_s if polls else math.inf, idle_s)
+            if why in _TO_CALLER and \
+                    self._sender_changes[0] == self.inputs.sender_changes_logged:
+                return k, why  # (_after_kernel's first steps: once per poll in a replay)
             k, why = self._after_kernel(t, arb, length, payload, k, why, polls)
             if why is not None:
                 return k, why

@@ -57,10 +57,21 @@ class UnderInflationMonitor:
         self._candidate = NO_WARNING
         self._since = math.nan
         self.loss_fraction = math.nan
+        #: (config, reference, thresholds) of the last thresholds computed
+        self._cached: tuple | None = None
 
     def _thresholds(self) -> tuple[float, float]:
-        """Loss fractions at which UNDER and EXTREME_UNDER start."""
+        """Loss fractions at which UNDER and EXTREME_UNDER start (once per configuration
+        and reference: this runs for every published estimate)."""
         c = self.config
+        cached = self._cached
+        if cached is not None and cached[0] is c and cached[1] == self.reference_kpa:
+            return cached[2]
+        thresholds = self._computed(c)
+        self._cached = (c, self.reference_kpa, thresholds)
+        return thresholds
+
+    def _computed(self, c: WarningConfig) -> tuple[float, float]:
         under = c.under_fraction
         if c.under_absolute_kpa > 0:
             under = min(under, 1.0 - c.under_absolute_kpa / self.reference_kpa) \

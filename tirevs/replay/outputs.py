@@ -60,27 +60,30 @@ def output_paths(log_paths: Sequence[str | os.PathLike], out_dir: str | os.PathL
     return result
 
 
-def csv_row(r: WheelReport) -> str:
+def csv_row(r: WheelReport, stamp: str | None = None) -> str:
     """One row of the estimates CSV (once per wheel and published estimate: the columns
-    formatted inline; ``x - x == 0.0`` is ``math.isfinite(x)`` for a float)."""
+    formatted inline; ``x - x == 0.0`` is ``math.isfinite(x)`` for a float); ``stamp``:
+    ``r.t_s`` formatted already (the reports of a poll share it)."""
+    if stamp is None:
+        stamp = f"{r.t_s:.6f}"
     e = r.estimate
     name = _csv_text(r.name)
     reason = _REASON_TEXT.get(r.reason) or _csv_text(r.reason)
     if not r.valid:
-        return (f"{r.t_s:.6f},{name},{r.location},0,{reason},,,,,{level_name(r.warning)},"
+        return (f"{stamp},{name},{r.location},0,{reason},,,,,{level_name(r.warning)},"
                 f"{r.warning},,{r.quality},,,{_not_valid_text(r.reason)}\n")
     q = r.quantities
     if math.isfinite(e.pressure_pa + e.temperature_degc + e.radius_m + e.crr
                      + r.loss_fraction + e.v_mps + e.omega_radps):
         # the common case in one format (a sum is finite only if every term is)
-        return (f"{r.t_s:.6f},{name},{r.location},1,{reason},"
+        return (f"{stamp},{name},{r.location},1,{reason},"
                 f"{e.pressure_pa / 1000.0:.3f},{e.temperature_degc:.3f},{e.radius_m:.6f},"
                 f"{e.crr:.7f},{level_name(r.warning)},{r.warning},{r.loss_fraction:.5f},"
                 f"{r.quality},{e.v_mps:.4f},{e.omega_radps:.4f},"
                 f"{_ALL_OK_TEXT if q is ALL_OK else _quantities(q)}\n")
     p, t, rad, c = e.pressure_pa / 1000.0, e.temperature_degc, e.radius_m, e.crr
     loss, v, w = r.loss_fraction, e.v_mps, e.omega_radps
-    return (f"{r.t_s:.6f},{name},{r.location},1,{reason},"
+    return (f"{stamp},{name},{r.location},1,{reason},"
             f"{f'{p:.3f}' if p - p == 0.0 else ''},{f'{t:.3f}' if t - t == 0.0 else ''},"
             f"{f'{rad:.6f}' if rad - rad == 0.0 else ''},"
             f"{f'{c:.7f}' if c - c == 0.0 else ''},{level_name(r.warning)},{r.warning},"

@@ -308,7 +308,10 @@ class LogReplay:
             if all_ok:
                 for i in range(len(available)):
                     available[i] += all_ok
-            self._write_csv("".join([csv_row(r) for r in reps]))
+            t0 = reps[0].t_s if reps else 0.0
+            stamp = f"{t0:.6f}"
+            self._write_csv("".join([csv_row(r, stamp if r.t_s is t0 else None)
+                                     for r in reps]))
             self.rows += len(reps)
             if self.series is not None:
                 for r in reps:
