@@ -7,7 +7,7 @@ import math
 from typing import Callable
 
 from tirevs.config import ServiceConfig
-from tirevs.datatypes import NAN, Estimate
+from tirevs.datatypes import NAN, Estimate, new_estimate
 from tirevs.engine.admission import POLL_CLOCK_BACK_S
 from tirevs.engine.report import (
     ALL_OK,
@@ -15,7 +15,6 @@ from tirevs.engine.report import (
     Quantities,
     Reason,
     WheelReport,
-    frozen_builder,
     new_frame,
     new_report,
     quality_from_sd,
@@ -39,17 +38,16 @@ _OUT_OF_BOUNDS = Reason.OUT_OF_BOUNDS
 _WAITING = Reason.WAITING
 #: the Quantities of a wheel not valid, by its reason
 _ALL_OF = {reason: Quantities.all(reason) for reason in Reason}
-_new_estimate = frozen_builder(Estimate)
 
 
 def _published(e: Estimate, q: Quantities) -> Estimate:
     """``e`` with nan in place of every quantity not available."""
     ok = _OK
-    return _new_estimate(e.t_s, e.v_mps, e.omega_radps,
-                         e.temperature_degc if q.temperature is ok else NAN,
-                         e.pressure_pa if q.pressure is ok else NAN,
-                         e.radius_m if q.radius is ok else NAN,
-                         e.crr if q.crr is ok else NAN, e.valid)
+    return new_estimate(e.t_s, e.v_mps, e.omega_radps,
+                        e.temperature_degc if q.temperature is ok else NAN,
+                        e.pressure_pa if q.pressure is ok else NAN,
+                        e.radius_m if q.radius is ok else NAN,
+                        e.crr if q.crr is ok else NAN, e.valid)
 
 
 def _frame_budget(config: ServiceConfig) -> TokenBucket:

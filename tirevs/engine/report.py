@@ -3,14 +3,12 @@ their TIREVS_EST status codes, the wheel report, the frames to send."""
 
 from __future__ import annotations
 
-import dataclasses
 import enum
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from tirevs.datatypes import Estimate
+from tirevs.datatypes import Estimate, frozen_builder
 
 
 class Status(enum.IntEnum):
@@ -166,60 +164,6 @@ def quality_from_sd(sd_bar: float) -> int:
     if sd_bar <= 0.1:
         return 1
     return 0
-
-
-def frozen_builder(cls: type) -> Callable[..., object]:
-    """A constructor of the frozen slots dataclass ``cls`` taking every field
-    positionally: the slots set through their descriptors, not by the generated
-    ``__init__``'s ``object.__setattr__`` per field (half its cost; the same instance).
-    For the publisher's reports, estimates and frames, built at the estimate rate."""
-    setters = tuple(getattr(cls, f.name).__set__ for f in dataclasses.fields(cls))
-    new = object.__new__
-    if len(setters) == 4:
-        s0, s1, s2, s3 = setters
-
-        def build4(a0, a1, a2, a3):
-            r = new(cls)
-            s0(r, a0)
-            s1(r, a1)
-            s2(r, a2)
-            s3(r, a3)
-            return r
-        return build4
-    if len(setters) == 8:
-        s0, s1, s2, s3, s4, s5, s6, s7 = setters
-
-        def build8(a0, a1, a2, a3, a4, a5, a6, a7):
-            r = new(cls)
-            s0(r, a0)
-            s1(r, a1)
-            s2(r, a2)
-            s3(r, a3)
-            s4(r, a4)
-            s5(r, a5)
-            s6(r, a6)
-            s7(r, a7)
-            return r
-        return build8
-    if len(setters) == 11:
-        s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10 = setters
-
-        def build11(a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10):
-            r = new(cls)
-            s0(r, a0)
-            s1(r, a1)
-            s2(r, a2)
-            s3(r, a3)
-            s4(r, a4)
-            s5(r, a5)
-            s6(r, a6)
-            s7(r, a7)
-            s8(r, a8)
-            s9(r, a9)
-            s10(r, a10)
-            return r
-        return build11
-    raise ValueError(f"{cls.__name__}: {len(setters)} fields, no builder")
 
 
 #: :class:`WheelReport` and :class:`OutFrame` (every field, in order), as the publisher

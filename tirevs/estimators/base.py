@@ -11,7 +11,7 @@ import numpy as np
 from numba import njit
 
 from tirevs import model
-from tirevs.datatypes import Estimate, Sample, Trajectory
+from tirevs.datatypes import Estimate, Sample, Trajectory, new_estimate
 from tirevs.model import BAR_TO_PA, FASTMATH, ModelParams
 
 NAN = math.nan
@@ -274,8 +274,8 @@ class Estimator:
             radius, c = _radius_crr(temp, p, v, self._prm)
         else:
             radius = c = NAN
-        return Estimate(t, v, w, temp, p * BAR_TO_PA, radius, c,
-                        finite and init == 1.0 and u == u)
+        return new_estimate(t, v, w, temp, p * BAR_TO_PA, radius, c,
+                            finite and init == 1.0 and u == u)
 
     def run(self, t: np.ndarray, v_meas: np.ndarray, omega_meas: np.ndarray,
             torque: np.ndarray) -> EstimatorResult:

@@ -31,7 +31,7 @@ import numpy as np
 from numba import njit
 
 from tirevs import model
-from tirevs.datatypes import Estimate
+from tirevs.datatypes import Estimate, new_estimate
 from tirevs.estimators.base import (
     HEAD,
     NAN,
@@ -281,7 +281,7 @@ class FreeRollingEstimator(Estimator):
         finite = abs(v) < math.inf and abs(w) < math.inf and abs(temp) < math.inf and \
             abs(p) < math.inf
         radius = float(model.effective_radius(p, v, self._prm)) if finite else NAN
-        return Estimate(t, v, w, temp, p * BAR_TO_PA, radius, NAN, finite and init == 1.0)
+        return new_estimate(t, v, w, temp, p * BAR_TO_PA, radius, NAN, finite and init == 1.0)
 
     def run(self, t: np.ndarray, v_meas: np.ndarray, omega_meas: np.ndarray,
             torque: np.ndarray) -> EstimatorResult:

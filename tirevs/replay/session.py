@@ -283,9 +283,14 @@ class LogReplay:
         """Frames the engine sends: into the output log; estimates also into the CSV."""
         write_log, channel, sent = self._write_log, self.channel, self.sent
         has_est = False
+        t_out = out[0].t_s
+        stamp = f"{t_out:.6f}"  # the frames of a poll share their time (and the reports)
         for f in out:
-            write_log(format_candump_line(f.t_s, f.arbitration_id, f.data, True,
-                                          channel=channel))
+            if f.t_s is t_out:  # format_candump_line's extended data frame, stamp shared
+                write_log(f"({stamp}) {channel} {f.arbitration_id:08X}#{f.data.hex().upper()}\n")
+            else:
+                write_log(format_candump_line(f.t_s, f.arbitration_id, f.data, True,
+                                              channel=channel))
             kind = f.kind
             sent[kind] += 1
             if kind == "estimate":
@@ -308,9 +313,7 @@ class LogReplay:
             if all_ok:
                 for i in range(len(available)):
                     available[i] += all_ok
-            t0 = reps[0].t_s if reps else 0.0
-            stamp = f"{t0:.6f}"
-            self._write_csv("".join([csv_row(r, stamp if r.t_s is t0 else None)
+            self._write_csv("".join([csv_row(r, stamp if r.t_s is t_out else None)
                                      for r in reps]))
             self.rows += len(reps)
             if self.series is not None:
