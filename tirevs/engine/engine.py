@@ -75,6 +75,8 @@ class Engine:
         # the compiled path's sender-change counter, read after every frame: a view bound
         # once (a field of the record row costs four times as much to read)
         self._sender_changes = self.inputs.state.counts["sender_changes"]
+        #: :attr:`bus_time_s` as a one-element view, for a caller that reads it per poll
+        self.bus_clock: np.ndarray = self.inputs.state.clock["last_t"]
         self.wheels = WheelSet(config, self.inputs, self.stats)
         #: learning and tracking of the wheels' speed-reference scales, reset requests
         self.calibration = Calibration(config, self.inputs, self.wheels)

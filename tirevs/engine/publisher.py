@@ -154,7 +154,8 @@ class Publisher:
             self.answers = []
         nxt = self._next_est
         for wh in self.wheels.wheels:
-            nxt = min(nxt, wh.next_tire)
+            if wh.next_tire < nxt:  # (min(nxt, wh.next_tire), without the call)
+                nxt = wh.next_tire
         self.next_poll_s = nxt
         if self.claimer is not None and not self.claimer.may_send:
             self.next_poll_s = -math.inf
@@ -174,7 +175,7 @@ class Publisher:
         valid = (reason is _OK or reason.held) and e.valid
         changed = False
         if valid:
-            q, sd_p_kpa = wh.checks.check_estimator(now_s, e, wh.est, update=monitor)
+            q, sd_p_kpa = wh.checks.check_estimator(now_s, e, wh.est, monitor)
             quality = quality_from_sd(sd_p_kpa / 100.0)
             pressure_ok = q.pressure is _OK
             if monitor and pressure_ok:

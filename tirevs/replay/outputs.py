@@ -69,8 +69,9 @@ def csv_row(r: WheelReport, stamp: str | None = None) -> str:
     e = r.estimate
     name = _csv_text(r.name)
     reason = _REASON_TEXT.get(r.reason) or _csv_text(r.reason)
+    level = _LEVEL_TEXT.get(r.warning) or _level_text(r.warning)
     if not r.valid:
-        return (f"{stamp},{name},{r.location},0,{reason},,,,,{level_name(r.warning)},"
+        return (f"{stamp},{name},{r.location},0,{reason},,,,,{level},"
                 f"{r.warning},,{r.quality},,,{_not_valid_text(r.reason)}\n")
     q = r.quantities
     if math.isfinite(e.pressure_pa + e.temperature_degc + e.radius_m + e.crr
@@ -78,7 +79,7 @@ def csv_row(r: WheelReport, stamp: str | None = None) -> str:
         # the common case in one format (a sum is finite only if every term is)
         return (f"{stamp},{name},{r.location},1,{reason},"
                 f"{e.pressure_pa / 1000.0:.3f},{e.temperature_degc:.3f},{e.radius_m:.6f},"
-                f"{e.crr:.7f},{level_name(r.warning)},{r.warning},{r.loss_fraction:.5f},"
+                f"{e.crr:.7f},{level},{r.warning},{r.loss_fraction:.5f},"
                 f"{r.quality},{e.v_mps:.4f},{e.omega_radps:.4f},"
                 f"{_ALL_OK_TEXT if q is ALL_OK else _quantities(q)}\n")
     p, t, rad, c = e.pressure_pa / 1000.0, e.temperature_degc, e.radius_m, e.crr
@@ -86,7 +87,7 @@ def csv_row(r: WheelReport, stamp: str | None = None) -> str:
     return (f"{stamp},{name},{r.location},1,{reason},"
             f"{f'{p:.3f}' if p - p == 0.0 else ''},{f'{t:.3f}' if t - t == 0.0 else ''},"
             f"{f'{rad:.6f}' if rad - rad == 0.0 else ''},"
-            f"{f'{c:.7f}' if c - c == 0.0 else ''},{level_name(r.warning)},{r.warning},"
+            f"{f'{c:.7f}' if c - c == 0.0 else ''},{level},{r.warning},"
             f"{f'{loss:.5f}' if loss - loss == 0.0 else ''},{r.quality},"
             f"{f'{v:.4f}' if v - v == 0.0 else ''},{f'{w:.4f}' if w - w == 0.0 else ''},"
             f"{_quantities(q)}\n")
@@ -107,6 +108,17 @@ def _quantities(q: Quantities) -> str:
     if text is None:
         flags = ",".join("1" if r == "ok" else "0" for r in q)
         text = _QUANTITIES_TEXT[q] = flags + "," + ",".join(_csv_text(r) for r in q)
+    return text
+
+
+#: the warning column of each level seen (level_name: one call less per row)
+_LEVEL_TEXT: dict[int, str] = {}
+
+
+def _level_text(level: int) -> str:
+    text = _LEVEL_TEXT.get(level)
+    if text is None:
+        text = _LEVEL_TEXT[level] = level_name(level)
     return text
 
 

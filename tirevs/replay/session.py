@@ -129,6 +129,7 @@ class LogReplay:
         self.engine = engine = Engine(config, on_warning=self._on_warning)
         self._on_frame = engine.on_frame
         self._poll = engine.poll
+        self._bus_clock = engine.bus_clock
         self._tick = min(0.02, 0.2 / config.output.estimate_rate_hz)
         self._received, self._slow_filters = _receive_table(engine)
         self._keys = np.array(sorted(self._received), dtype=np.uint32)
@@ -243,6 +244,7 @@ class LogReplay:
         compiled path between the polls, the same steps as :meth:`_frame` each."""
         engine = self.engine
         ingest, poll, emit, tick = engine.ingest, self._poll, self._emit, self._tick
+        publisher = engine.publisher
         next_idle = self._next_idle
         k, n = 0, t.shape[0]
         while k < n:
@@ -253,7 +255,7 @@ class LogReplay:
             if why == IDLE:
                 continue
             tf = float(t[k - 1])
-            nxt = engine.next_poll_s
+            nxt = publisher.next_poll_s  # engine.next_poll_s
             if not nxt - POLL_CLOCK_BACK_S <= tf < nxt:
                 out = poll(tf)
                 if out:
@@ -274,7 +276,7 @@ class LogReplay:
     def _settle(self) -> float:
         """After an input frame the daemon's idle timer starts again from its bus clock;
         returns when it runs out next."""
-        self._t_poll = t_poll = self.engine.bus_time_s
+        self._t_poll = t_poll = float(self._bus_clock[0])  # engine.bus_time_s
         self._next_idle = nxt = t_poll + self._tick if t_poll > -math.inf else math.inf
         self._k_idle = 1
         return nxt
