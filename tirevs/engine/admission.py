@@ -127,8 +127,7 @@ class Admission:
                                           (0, c.fields) for c in ctx_slots)]),
                                       len(wheel_speeds), len(checks))
         self.clock = self.state.clock[0]
-        # gates.holding on this table, without the dispatcher (once per report while held)
-        self._holding = kernel.compiled_entry(gates.holding, (self.state.checks, 0, 0.0))
+        self._bind_views()
         self._init_clock(config)
         pinned = {INPUT_PGNS[name]: sa for name, sa in config.input_sources.items()}
         abs_ref = config.calibration.absolute_reference
@@ -223,15 +222,24 @@ class Admission:
     def gate_holding(self, index: int, t_s: float) -> int:
         """The gate (the int of a :class:`~tirevs.engine.gates.Gate`) holding wheel
         ``index`` at bus time ``t_s``, or -1."""
-        if not t_s < self.clock["held_until"]:
+        if not t_s < self._held_until[0]:
             return -1
-        return self._holding(self.state.checks, int(self.state.wheels[index]["gates"]), t_s)
+        return self._holding(self.state.checks, int(self._wheel_gates[index]), t_s)
 
     def slot_of_wheel(self, pgn: int, source_address: int | None) -> int:
         """The slot a wheel's speed message comes in (its sender's own, or the usual)."""
         if source_address is None:
             return self.slot_of[pgn]
         return self.slot_of_sender[(pgn, source_address)]
+
+    def _bind_views(self) -> None:
+        """What the per-report path reads, bound once: gates.holding on this table without
+        the dispatcher, and fields as views (a field of a record row reads four times
+        slower)."""
+        self._holding = kernel.compiled_entry(gates.holding, (self.state.checks, 0, 0.0))
+        self._held_until = self.state.clock["held_until"]
+        self._wheel_gates = self.state.wheels["gates"]
+        self._last_t = self.state.clock["last_t"]
 
     def _init_clock(self, config: ServiceConfig) -> None:
         clock = self.clock
@@ -264,7 +272,7 @@ class Admission:
     @property
     def bus_time_s(self) -> float:
         """The newest input time stamp used (-inf before the first): the engine's clock."""
-        return float(self.clock["last_t"])
+        return float(self._last_t[0])
 
     def admit(self, arbitration_id: int, payload: np.uint64, length: int, t_s: float,
               slot: int, on_time_jump: Callable[[float], None]) -> bool:

@@ -105,9 +105,8 @@ class Engine:
                                   np.zeros(1, dtype=np.uint8), np.zeros(1, dtype=np.uint64))
         self._one_call = (*self._kernel_args, *self._one, 0, math.inf, math.inf)
         self._load_compiled()
-        #: the one-frame call's compiled version, its argument types resolved once
+        # the one-frame call and the last run's (_run_entry), their argument types resolved
         self._ingest_one = kernel.compiled_entry(kernel.ingest, self._one_call)
-        #: (the compiled call, t, arb, length, payload) of the last run of frames ingested
         self._run: tuple | None = None
 
     def reconfigure(self, config: ServiceConfig) -> None:
@@ -177,21 +176,14 @@ class Engine:
         clock = self.inputs.clock
         n = t.shape[0]
         check_idle = False
-        if self._run is None or self._run[1] is not t or self._run[2] is not arb \
-                or self._run[3] is not length or self._run[4] is not payload:
-            # a new run (replay calls again with the same arrays between its polls): the
-            # compiled call for its arrays' types, resolved once
-            self._run = (kernel.compiled_entry(kernel.ingest, (
-                *self._kernel_args, t, arb, length, payload, 0, 0.0, 0.0)),
-                t, arb, length, payload)
-        ingest = self._run[0]
+        self._run = run = _run_entry(self._run, self._kernel_args, t, arb, length, payload)
+        ingest = run[0]
         while k < n:
             if check_idle and t[k] > clock["last_t"] + idle_s:
                 return k, Stop.IDLE
             k, why = ingest(*self._kernel_args, t, arb, length, payload, k,
                             self.publisher.next_poll_s if polls else math.inf, idle_s)
-            if why in _TO_CALLER and \
-                    self._sender_changes[0] == self.inputs.sender_changes_logged:
+            if why in _TO_CALLER and self._sender_changes[0] == self.inputs.sender_changes_logged:
                 return k, why  # (_after_kernel's first steps: once per poll in a replay)
             k, why = self._after_kernel(t, arb, length, payload, k, why, polls)
             if why is not None:
@@ -416,3 +408,15 @@ class Engine:
         if resets.batches:
             pub.next_poll_s = min(pub.next_poll_s, resets.deadline_s)
         return frames
+
+
+def _run_entry(run: tuple | None, kernel_args: tuple, t: np.ndarray, arb: np.ndarray,
+               length: np.ndarray, payload: np.ndarray) -> tuple:
+    """``(compiled ingest, t, arb, length, payload)`` for a run of frames: ``run`` if it is
+    the same arrays' (replay calls again with them between its polls), else resolved anew
+    for these arrays' types (:func:`kernel.compiled_entry`)."""
+    if run is not None and run[1] is t and run[2] is arb and run[3] is length \
+            and run[4] is payload:
+        return run
+    return (kernel.compiled_entry(kernel.ingest, (*kernel_args, t, arb, length, payload, 0,
+                                                  0.0, 0.0)), t, arb, length, payload)

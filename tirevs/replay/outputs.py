@@ -67,7 +67,7 @@ def csv_row(r: WheelReport, stamp: str | None = None) -> str:
     if stamp is None:
         stamp = f"{r.t_s:.6f}"
     e = r.estimate
-    name = _csv_text(r.name)
+    name = _NAME_TEXT.get(r.name) or _name_text(r.name)
     reason = _REASON_TEXT.get(r.reason) or _csv_text(r.reason)
     level = _LEVEL_TEXT.get(r.warning) or _level_text(r.warning)
     if not r.valid:
@@ -108,6 +108,15 @@ def _quantities(q: Quantities) -> str:
     if text is None:
         flags = ",".join("1" if r == "ok" else "0" for r in q)
         text = _QUANTITIES_TEXT[q] = flags + "," + ",".join(_csv_text(r) for r in q)
+    return text
+
+
+#: the wheel column of each wheel's name seen
+_NAME_TEXT: dict[str, str] = {}
+
+
+def _name_text(name: str) -> str:
+    text = _NAME_TEXT[name] = _csv_text(name)
     return text
 
 

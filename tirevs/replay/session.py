@@ -283,20 +283,23 @@ class LogReplay:
 
     def _emit(self, out: list[OutFrame]) -> None:
         """Frames the engine sends: into the output log; estimates also into the CSV."""
-        write_log, channel, sent = self._write_log, self.channel, self.sent
+        channel, sent = self.channel, self.sent
         has_est = False
         t_out = out[0].t_s
         stamp = f"{t_out:.6f}"  # the frames of a poll share their time (and the reports)
+        lines = []
+        head = f"({stamp}) {channel} "
         for f in out:
             if f.t_s is t_out:  # format_candump_line's extended data frame, stamp shared
-                write_log(f"({stamp}) {channel} {f.arbitration_id:08X}#{f.data.hex().upper()}\n")
+                lines.append(f"{head}{f.arbitration_id:08X}#{f.data.hex().upper()}\n")
             else:
-                write_log(format_candump_line(f.t_s, f.arbitration_id, f.data, True,
-                                              channel=channel))
+                lines.append(format_candump_line(f.t_s, f.arbitration_id, f.data, True,
+                                                 channel=channel))
             kind = f.kind
             sent[kind] += 1
             if kind == "estimate":
                 has_est = True
+        self._write_log("".join(lines))
         if has_est:
             t_rep, reps = self.engine.last_reports
             if t_rep != out[0].t_s:
