@@ -312,9 +312,9 @@ class LogReplay:
                     if q is ALL_OK:
                         all_ok += 1
                     else:
-                        for i, reason in enumerate(q):
-                            if reason is _OK:
-                                available[i] += 1
+                        ok = _OK_INDICES.get(q)
+                        for i in ok if ok is not None else _ok_indices(q):
+                            available[i] += 1
             if all_ok:
                 for i in range(len(available)):
                     available[i] += all_ok
@@ -406,6 +406,15 @@ class LogReplay:
             reference_torque=self.engine.reference.describe(t0),
             available_rows=dict(zip(NAMES, self.available, strict=True)),
             gates=self.engine.gate_summary())
+
+
+#: the indices of the quantities available, by the Quantities seen
+_OK_INDICES: dict[tuple, tuple[int, ...]] = {}
+
+
+def _ok_indices(q: tuple) -> tuple[int, ...]:
+    found = _OK_INDICES[q] = tuple(i for i, reason in enumerate(q) if reason is _OK)
+    return found
 
 
 def _unopened(text: str) -> object:
