@@ -75,6 +75,8 @@ class Engine:
         # the compiled path's sender-change counter, read after every frame: a view bound
         # once (a field of the record row costs four times as much to read)
         self._sender_changes = self.inputs.state.counts["sender_changes"]
+        #: :attr:`bus_time_s` as a one-element view, for a caller that reads it per poll
+        self.bus_clock: np.ndarray = self.inputs.state.clock["last_t"]
         self.wheels = WheelSet(config, self.inputs, self.stats)
         #: learning and tracking of the wheels' speed-reference scales, reset requests
         self.calibration = Calibration(config, self.inputs, self.wheels)
@@ -103,6 +105,9 @@ class Engine:
                                   np.zeros(1, dtype=np.uint8), np.zeros(1, dtype=np.uint64))
         self._one_call = (*self._kernel_args, *self._one, 0, math.inf, math.inf)
         self._load_compiled()
+        # the one-frame call and the last run's (_run_entry), their argument types resolved
+        self._ingest_one = kernel.compiled_entry(kernel.ingest, self._one_call)
+        self._run: tuple | None = None
 
     def reconfigure(self, config: ServiceConfig) -> None:
         """Take the reloadable parts of ``config`` (the daemon's ``RELOADABLE``): the output
@@ -140,7 +145,7 @@ class Engine:
             one.arbitration_id[0] = arbitration_id
             one.length[0] = len(data)
             one.payload[0] = int.from_bytes(data, "little")
-            k, why = kernel.ingest(*self._one_call)
+            k, why = self._ingest_one(*self._one_call)
             # the sender-change check and, for a frame the kernel leaves to Python, _after_kernel's
             # work inline, from the values at hand: this runs for every frame
             unchanged = self._sender_changes[0] == self.inputs.sender_changes_logged
@@ -171,11 +176,15 @@ class Engine:
         clock = self.inputs.clock
         n = t.shape[0]
         check_idle = False
+        self._run = run = _run_entry(self._run, self._kernel_args, t, arb, length, payload)
+        ingest = run[0]
         while k < n:
             if check_idle and t[k] > clock["last_t"] + idle_s:
                 return k, Stop.IDLE
-            k, why = kernel.ingest(*self._kernel_args, t, arb, length, payload, k,
-                                   self.publisher.next_poll_s if polls else math.inf, idle_s)
+            k, why = ingest(*self._kernel_args, t, arb, length, payload, k,
+                            self.publisher.next_poll_s if polls else math.inf, idle_s)
+            if why in _TO_CALLER and self._sender_changes[0] == self.inputs.sender_changes_logged:
+                return k, why  # (_after_kernel's first steps: once per poll in a replay)
             k, why = self._after_kernel(t, arb, length, payload, k, why, polls)
             if why is not None:
                 return k, why
@@ -399,3 +408,15 @@ class Engine:
         if resets.batches:
             pub.next_poll_s = min(pub.next_poll_s, resets.deadline_s)
         return frames
+
+
+def _run_entry(run: tuple | None, kernel_args: tuple, t: np.ndarray, arb: np.ndarray,
+               length: np.ndarray, payload: np.ndarray) -> tuple:
+    """``(compiled ingest, t, arb, length, payload)`` for a run of frames: ``run`` if it is
+    the same arrays' (replay calls again with them between its polls), else resolved anew
+    for these arrays' types (:func:`kernel.compiled_entry`)."""
+    if run is not None and run[1] is t and run[2] is arb and run[3] is length \
+            and run[4] is payload:
+        return run
+    return (kernel.compiled_entry(kernel.ingest, (*kernel_args, t, arb, length, payload, 0,
+                                                  0.0, 0.0)), t, arb, length, payload)

@@ -458,6 +458,31 @@ def _ingest(bank, state, frames, k0, poll_at, idle_s):
 # Each takes the fields of its structures flat, in the structures' order:
 # ``ingest(*bank, *state, *frames, k0, poll_at, idle_s)``.
 
+def compiled_entry(dispatcher, args: tuple):
+    """The compiled version of ``dispatcher`` for the types of ``args`` (loaded from the
+    cache or compiled now), to be called without the dispatcher's resolution of the
+    argument types (about 1 us of :func:`ingest`'s 19 arguments, a call costs 2-3 us).
+    Only for calls whose arrays keep the types of those in ``args``: the entry unboxes
+    them unchecked (numbers are converted: a float argument takes an int)."""
+    return dispatcher.compile(tuple(_type_of(dispatcher, a) for a in args))
+
+
+#: numba's types of the arrays seen by compiled_entry, by what makes them (numba types a
+#: record dtype anew each time: half a millisecond)
+_ARRAY_TYPES: dict[tuple, object] = {}
+
+
+def _type_of(dispatcher, a):
+    if not isinstance(a, np.ndarray):
+        return dispatcher.typeof_pyval(a)
+    f = a.flags
+    key = (a.dtype, a.ndim, f.c_contiguous, f.f_contiguous, f.writeable, f.aligned)
+    t = _ARRAY_TYPES.get(key)
+    if t is None:
+        t = _ARRAY_TYPES[key] = dispatcher.typeof_pyval(a)
+    return t
+
+
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def ingest(kinds, states, params, gains, meas, active, clock, slots, fields, wheels, counts,
            checks, t, arbitration_id, length, payload, k0, poll_at, idle_s):

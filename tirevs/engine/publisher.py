@@ -7,7 +7,7 @@ import math
 from typing import Callable
 
 from tirevs.config import ServiceConfig
-from tirevs.datatypes import NAN, Estimate
+from tirevs.datatypes import NAN, Estimate, new_estimate
 from tirevs.engine.admission import POLL_CLOCK_BACK_S
 from tirevs.engine.report import (
     ALL_OK,
@@ -15,6 +15,8 @@ from tirevs.engine.report import (
     Quantities,
     Reason,
     WheelReport,
+    new_frame,
+    new_report,
     quality_from_sd,
 )
 from tirevs.engine.stats import EngineStats
@@ -33,16 +35,19 @@ _NO_SD = (NAN, NAN, NAN, NAN)
 #: the reasons the per-report path compares with (a module's name, not the enum's lookup)
 _OK = Reason.OK
 _OUT_OF_BOUNDS = Reason.OUT_OF_BOUNDS
+_WAITING = Reason.WAITING
+#: the Quantities of a wheel not valid, by its reason
+_ALL_OF = {reason: Quantities.all(reason) for reason in Reason}
 
 
 def _published(e: Estimate, q: Quantities) -> Estimate:
     """``e`` with nan in place of every quantity not available."""
-    ok = Reason.OK
-    return Estimate(e.t_s, e.v_mps, e.omega_radps,
-                    e.temperature_degc if q.temperature is ok else NAN,
-                    e.pressure_pa if q.pressure is ok else NAN,
-                    e.radius_m if q.radius is ok else NAN,
-                    e.crr if q.crr is ok else NAN, e.valid)
+    ok = _OK
+    return new_estimate(e.t_s, e.v_mps, e.omega_radps,
+                        e.temperature_degc if q.temperature is ok else NAN,
+                        e.pressure_pa if q.pressure is ok else NAN,
+                        e.radius_m if q.radius is ok else NAN,
+                        e.crr if q.crr is ok else NAN, e.valid)
 
 
 def _frame_budget(config: ServiceConfig) -> TokenBucket:
@@ -80,6 +85,7 @@ class Publisher:
         self.on_warning = on_warning
         out = config.output
         self._out_kw = {"source_address": out.source_address, "priority": out.priority}
+        self._sa, self._priority = out.source_address, out.priority
         self.claimer = AddressClaimer(out.name, out.source_address) if out.address_claim \
             else None
         self._claim_started = False
@@ -148,7 +154,8 @@ class Publisher:
             self.answers = []
         nxt = self._next_est
         for wh in self.wheels.wheels:
-            nxt = min(nxt, wh.next_tire)
+            if wh.next_tire < nxt:  # (min(nxt, wh.next_tire), without the call)
+                nxt = wh.next_tire
         self.next_poll_s = nxt
         if self.claimer is not None and not self.claimer.may_send:
             self.next_poll_s = -math.inf
@@ -168,7 +175,7 @@ class Publisher:
         valid = (reason is _OK or reason.held) and e.valid
         changed = False
         if valid:
-            q, sd_p_kpa = wh.checks.check_estimator(now_s, e, wh.est, update=monitor)
+            q, sd_p_kpa = wh.checks.check_estimator(now_s, e, wh.est, monitor)
             quality = quality_from_sd(sd_p_kpa / 100.0)
             pressure_ok = q.pressure is _OK
             if monitor and pressure_ok:
@@ -183,13 +190,14 @@ class Publisher:
         else:
             if monitor and e.valid and wh.started:
                 wh.checks.check(now_s, e, _NO_SD, update=True)  # the twin keeps time
-            q = Quantities.all(reason if reason is not _OK else Reason.WAITING)
+            q = _ALL_OF[reason if reason is not _OK else _WAITING]
             quality = 7
             pressure_ok = False
         level = wh.monitor.level if pressure_ok else NOT_AVAILABLE
-        return WheelReport(now_s, wh.cfg.name, wh.cfg.location, e, valid, reason, level,
-                           wh.monitor.loss_fraction, quality, q,
-                           None if e is raw else raw), changed
+        cfg = wh.cfg
+        return new_report(now_s, cfg.name, cfg.location, e, valid, reason, level,
+                          wh.monitor.loss_fraction, quality, q,
+                          None if e is raw else raw), changed
 
     def _due(self, now_s: float) -> list[OutFrame]:
         frames: list[OutFrame] = []
@@ -238,13 +246,14 @@ class Publisher:
             # int(r.status), without its lookups
             arb, data = self.codec.encode_estimate(
                 wh.cfg.location, e.pressure_pa, e.temperature_degc, e.radius_m, e.crr,
-                0 if p is _OK else _STATUS_OF[p], r.quality, wh.counter, **self._out_kw)
+                0 if p is _OK else _STATUS_OF[p], r.quality, wh.counter,
+                source_address=self._sa, priority=self._priority)
         else:
             arb, data = self.codec.encode_estimate(
                 wh.cfg.location, NAN, NAN, NAN, NAN, _STATUS_OF[r.reason], r.quality,
-                wh.counter, **self._out_kw)
+                wh.counter, source_address=self._sa, priority=self._priority)
         self.stats.estimates_sent += 1
-        return OutFrame(now, arb, data, "estimate")
+        return new_frame(now, arb, data, "estimate")
 
     def _tire_frames(self, now: float, wh: Wheel, r: WheelReport) -> list[OutFrame]:
         e = r.estimate

@@ -8,7 +8,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from tirevs.datatypes import Estimate
+from tirevs.datatypes import Estimate, frozen_builder
 
 
 class Status(enum.IntEnum):
@@ -152,7 +152,21 @@ def quality_from_sd(sd_bar: float) -> int:
     """TIREVS_EST quality 0-5 from the pressure standard deviation (7 if unknown)."""
     if not math.isfinite(sd_bar):
         return 7
-    for q, limit in ((5, 0.005), (4, 0.01), (3, 0.02), (2, 0.05), (1, 0.1)):
-        if sd_bar <= limit:
-            return q
+    # (once per published report: the limits spelled out)
+    if sd_bar <= 0.005:
+        return 5
+    if sd_bar <= 0.01:
+        return 4
+    if sd_bar <= 0.02:
+        return 3
+    if sd_bar <= 0.05:
+        return 2
+    if sd_bar <= 0.1:
+        return 1
     return 0
+
+
+#: :class:`WheelReport` and :class:`OutFrame` (every field, in order), as the publisher
+#: builds them
+new_report = frozen_builder(WheelReport)
+new_frame = frozen_builder(OutFrame)

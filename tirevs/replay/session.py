@@ -27,7 +27,7 @@ from tirevs.engine.engine import (
     WheelReport,
 )
 from tirevs.engine.kernel import IDLE
-from tirevs.engine.report import NAMES, Reason
+from tirevs.engine.report import ALL_OK, NAMES, Reason
 from tirevs.j1939.ids import INPUT_NAMES, INPUT_PGNS, PGN_EEC1, PGN_ETC2, PGN_ID_MASK
 from tirevs.logs import FrameBatch, LogReader, open_log
 from tirevs.logs.candump import format_candump_line
@@ -40,6 +40,8 @@ __all__ = ["IDLE_POLLS_MAX_S", "LogReplay", "ReplayJob", "ReplayOptions", "repla
 
 #: the daemon's idle polls are replayed for at most this long after the last input [s]
 IDLE_POLLS_MAX_S = GAP_RESEED_S
+#: (the reason compared with once per quantity and row: a module's name)
+_OK = Reason.OK
 
 
 @dataclasses.dataclass(frozen=True)
@@ -127,6 +129,7 @@ class LogReplay:
         self.engine = engine = Engine(config, on_warning=self._on_warning)
         self._on_frame = engine.on_frame
         self._poll = engine.poll
+        self._bus_clock = engine.bus_clock
         self._tick = min(0.02, 0.2 / config.output.estimate_rate_hz)
         self._received, self._slow_filters = _receive_table(engine)
         self._keys = np.array(sorted(self._received), dtype=np.uint32)
@@ -241,6 +244,7 @@ class LogReplay:
         compiled path between the polls, the same steps as :meth:`_frame` each."""
         engine = self.engine
         ingest, poll, emit, tick = engine.ingest, self._poll, self._emit, self._tick
+        publisher = engine.publisher
         next_idle = self._next_idle
         k, n = 0, t.shape[0]
         while k < n:
@@ -251,7 +255,7 @@ class LogReplay:
             if why == IDLE:
                 continue
             tf = float(t[k - 1])
-            nxt = engine.next_poll_s
+            nxt = publisher.next_poll_s  # engine.next_poll_s
             if not nxt - POLL_CLOCK_BACK_S <= tf < nxt:
                 out = poll(tf)
                 if out:
@@ -272,33 +276,50 @@ class LogReplay:
     def _settle(self) -> float:
         """After an input frame the daemon's idle timer starts again from its bus clock;
         returns when it runs out next."""
-        self._t_poll = t_poll = self.engine.bus_time_s
+        self._t_poll = t_poll = float(self._bus_clock[0])  # engine.bus_time_s
         self._next_idle = nxt = t_poll + self._tick if t_poll > -math.inf else math.inf
         self._k_idle = 1
         return nxt
 
     def _emit(self, out: list[OutFrame]) -> None:
         """Frames the engine sends: into the output log; estimates also into the CSV."""
-        write_log, channel, sent = self._write_log, self.channel, self.sent
+        channel, sent = self.channel, self.sent
         has_est = False
+        t_out = out[0].t_s
+        stamp = f"{t_out:.6f}"  # the frames of a poll share their time (and the reports)
+        lines = []
+        head = f"({stamp}) {channel} "
         for f in out:
-            write_log(format_candump_line(f.t_s, f.arbitration_id, f.data, True,
-                                          channel=channel))
-            sent[f.kind] += 1
-            if f.kind == "estimate":
+            if f.t_s is t_out:  # format_candump_line's extended data frame, stamp shared
+                lines.append(f"{head}{f.arbitration_id:08X}#{f.data.hex().upper()}\n")
+            else:
+                lines.append(format_candump_line(f.t_s, f.arbitration_id, f.data, True,
+                                                 channel=channel))
+            kind = f.kind
+            sent[kind] += 1
+            if kind == "estimate":
                 has_est = True
+        self._write_log("".join(lines))
         if has_est:
             t_rep, reps = self.engine.last_reports
             if t_rep != out[0].t_s:
                 reps = self.engine.report(out[0].t_s)
-            write_csv = self._write_csv
             available = self.available
+            all_ok = 0
             for r in reps:
-                write_csv(csv_row(r))
                 if r.valid:
-                    for i, reason in enumerate(r.quantities):
-                        if reason is Reason.OK:
+                    q = r.quantities
+                    if q is ALL_OK:
+                        all_ok += 1
+                    else:
+                        ok = _OK_INDICES.get(q)
+                        for i in ok if ok is not None else _ok_indices(q):
                             available[i] += 1
+            if all_ok:
+                for i in range(len(available)):
+                    available[i] += all_ok
+            self._write_csv("".join([csv_row(r, stamp if r.t_s is t_out else None)
+                                     for r in reps]))
             self.rows += len(reps)
             if self.series is not None:
                 for r in reps:
@@ -385,6 +406,15 @@ class LogReplay:
             reference_torque=self.engine.reference.describe(t0),
             available_rows=dict(zip(NAMES, self.available, strict=True)),
             gates=self.engine.gate_summary())
+
+
+#: the indices of the quantities available, by the Quantities seen
+_OK_INDICES: dict[tuple, tuple[int, ...]] = {}
+
+
+def _ok_indices(q: tuple) -> tuple[int, ...]:
+    found = _OK_INDICES[q] = tuple(i for i, reason in enumerate(q) if reason is _OK)
+    return found
 
 
 def _unopened(text: str) -> object:
