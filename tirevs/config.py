@@ -295,6 +295,9 @@ class CalibrationConfig:
     reset_sources: tuple[int, ...] = ()
     standstill_mps: float = 0.5
     min_reset_interval_s: float = 60.0
+    #: a wheel-based speed reference (CCVS1, EBC2 front axle) corrected for its own wheels'
+    #: slip and radius growth with speed (tirevs.engine.reference)
+    wheel_reference: bool = True
 
     def __post_init__(self) -> None:
         for bad, msg in (

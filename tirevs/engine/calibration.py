@@ -26,6 +26,8 @@ import numpy as np
 from tirevs.config import CalibrationConfig, ServiceConfig
 from tirevs.engine.admission import Admission
 from tirevs.engine.checkpoint import WheelCheckpoint
+from tirevs.engine.gates import Gate
+from tirevs.engine.reference import WheelReference
 from tirevs.engine.report import Reason
 from tirevs.engine.warning import NO_WARNING, UNDER
 from tirevs.engine.wheels import Wheel, WheelSet
@@ -57,6 +59,11 @@ ABS_MIN_SAMPLES = 30
 #: a reference over the absolute speed outside these is a glitch, not a scale (a wheel-based
 #: reference is 1-3 % off, a GNSS fix that jumps is far more)
 ABS_RATIO_BOUNDS = (0.8, 1.25)
+#: the gates whose hold spoils a learning sample: a torque the bus does not report (brakes,
+#: retarder, ABS), or the wrong gear's (a shift, ETC2 late) slips the wheels and the
+#: reference's; a grade does not (its torque is EEC1's, the reference's slip follows it:
+#: tirevs.engine.reference), nor the torque balance (the temperature channel's)
+LEARN_SPOILERS = frozenset(int(g) for g in Gate if g not in (Gate.GRADE, Gate.TORQUE_BALANCE))
 #: at most one log line per this much bus time for refused resets
 REFUSAL_LOG_PERIOD_S = 10.0
 #: a wheel restarted after a divergence whose estimator's temperature is further than this
@@ -209,6 +216,9 @@ class Calibration:
         self.cal = [WheelCalibration(wh.monitor.reference_kpa, wh.est.params.to_array())
                     for wh in wheels.wheels]
         self.common_scale = 1.0
+        #: a wheel-based reference's own slip and speed growth (1.0: not wheel-based)
+        self.reference = WheelReference(config, wheels)
+        self._ref = 1.0
         self._abs = _AbsoluteRatio()
         self._next_s = -math.inf
         self._last_t = math.nan
@@ -281,6 +291,7 @@ class Calibration:
         if self._last_v == self._last_v:
             self._accel += dt / (ACCEL_TAU_S + dt) * ((v - self._last_v) / dt - self._accel)
         self._last_v = v
+        self._ref = self.reference.update(v * self.common_scale)
         cfg = self.config
         in_window = cfg.speed_min_mps <= v <= cfg.speed_max_mps \
             and abs(self._accel) <= cfg.steady_accel_mps2
@@ -293,7 +304,8 @@ class Calibration:
                 if c.calibrated:
                     continue
                 if not c.seeded:
-                    if t_s - wh.t_omega <= inputs.stale_s[wh.speed_pgn]:
+                    if t_s - wh.t_omega <= inputs.stale_s[wh.speed_pgn] and \
+                            inputs.gate_holding(wh.index, t_s) not in LEARN_SPOILERS:
                         self._seed(wh, c, v, dt)
                 elif e == e and t_s >= c.settle_until_s:
                     self._learn(wh, c, e, dt, t_s)
@@ -344,8 +356,13 @@ class Calibration:
         out = []
         for wh, c in zip(self.wheels.wheels, self.cal):
             e = math.nan
+            # a learning wheel a gate holds for LEARN_SPOILERS does not learn: its
+            # estimate stands still on a slip the bus does not explain, and the loop
+            # would integrate that error (the 4x2's 30 degC drive learnt a scale 15 % off
+            # through its brakes and retarder and warned on every wheel)
             if wh.started and c.temperature_degc == c.temperature_degc and \
-                    self.wheels.reason(wh, t_s) in (Reason.OK, Reason.CALIBRATING):
+                    self.wheels.reason(wh, t_s) in (Reason.OK, Reason.CALIBRATING) and \
+                    self.inputs.gate_holding(wh.index, t_s) not in LEARN_SPOILERS:
                 p_kpa = float(wh.est.state[PRESSURE]) * 100.0
                 e = p_kpa / self._warm_reference_kpa(wh, c, c.temperature_degc) - 1.0
             out.append(e)
@@ -359,7 +376,7 @@ class Calibration:
         v_w = v * self._scale(c)
         radius = effective_radius(
             self._warm_reference_kpa(wh, c, c.temperature_degc) / 100.0, v_w, c.prm)
-        c.seed_sum += radius * wh.omega / (v * self.common_scale)
+        c.seed_sum += radius * wh.omega / (v * self.common_scale * self._ref)
         c.seed_n += 1
         c.learned_s += dt
         if c.learned_s >= SEED_S:
@@ -418,7 +435,7 @@ class Calibration:
                 and abs(self._accel) <= cfg.steady_accel_mps2
                 and ABS_RATIO_BOUNDS[0] < v / v_abs < ABS_RATIO_BOUNDS[1]):
             return  # outside the window, or a GNSS glitch: hold
-        self._abs.add(t_s, v / v_abs, all(c.calibrated for c in self.cal),
+        self._abs.add(t_s, v * self._ref / v_abs, all(c.calibrated for c in self.cal),
                       cfg.absolute_tau_s)
 
     def _deviations(self, errors: Sequence[float]) -> None:
@@ -440,7 +457,7 @@ class Calibration:
 
     def _scale(self, c: WheelCalibration) -> float:
         """The scale of a wheel's speed reference."""
-        return c.v_scale * self.common_scale
+        return c.v_scale * self.common_scale * self._ref
 
     def _apply(self) -> None:
         """The scales into the kernel's WHEEL records, and who is calibrating."""

@@ -235,6 +235,10 @@ class Estimator:
     def time_s(self) -> float:
         return float(self._s[HEAD.t])
 
+    def input_torque(self) -> float:
+        """The wheel torque [N m] of its last inputs, held as the step holds it (nan: none)."""
+        return float(self._s[HEAD.u])
+
     def pressure_sd_bar(self) -> float:
         """Standard deviation of the pressure estimate [bar] if the estimator has one."""
         return NAN
