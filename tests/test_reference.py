@@ -1,0 +1,144 @@
+"""The wheel-based speed reference corrected for its own wheels' slip (tirevs.engine.reference)
+and the calibration's learning that skips what the bus does not explain, on short simulated
+drives of the 4x2 tractor (configs/trucks/tractor-4x2.yaml) at the paper's a_R = 0.3."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from tirevs.config import CONFIG_DIR, load_service_config
+from tirevs.engine.engine import Engine
+from tirevs.engine.kernel import Stop
+from tirevs.j1939.codec import Codec
+from tirevs.sim import load_scenario
+from tirevs.sim.scenario import BrakeApplications, GradeProfile
+from tirevs.sim.vehicle import load_vehicle
+from tirevs.sim.vehicle_traffic import VehicleSimulator
+
+pytestmark = pytest.mark.timeout(120)
+
+CONFIGS = CONFIG_DIR.parent / "configs"
+DBC = CONFIG_DIR.parent / "dbc"
+A_R = 0.3
+#: the grade begins here [m] (20 m/s: after 180 s, the wheels calibrated) and is 4 % from
+#: GRADE_AT_M + 400 m
+GRADE_AT_M = 3600.0
+
+
+def _scenario(duration_s: float, **changes):
+    sc = load_scenario(CONFIGS / "scenarios" / "tractor-4x2-realdrive-nominal.yaml")
+    return sc.with_changes(duration_s=duration_s, speed=dataclasses.replace(
+        sc.speed, points=((0.0, 20.0), (duration_s, 20.0))), initial=dataclasses.replace(
+        sc.initial, v_mps=20.0), plant={**sc.plant, "radius_pressure_pct_per_pct": A_R},
+        gnss_outages=(), payload_factor=1.0, **changes)
+
+
+def _config(**calibration):
+    cfg = load_service_config(CONFIGS / "tractor-4x2-sim.yaml")
+    wheels = tuple(dataclasses.replace(w, truck_overrides={
+        **w.truck_overrides, "radius_pressure_pct_per_pct": A_R}) for w in cfg.wheels)
+    return dataclasses.replace(
+        cfg, wheels=wheels, gating=dataclasses.replace(cfg.gating, enabled=False),
+        calibration=dataclasses.replace(cfg.calibration, learn_time_s=60.0, **calibration))
+
+
+def _drive(scenario):
+    codec = Codec.from_files(DBC / "tirevs-inputs.dbc", DBC / "tirevs-outputs.dbc")
+    sim = VehicleSimulator(load_vehicle(scenario.vehicle), scenario, codec, background=False)
+    truth: dict[int, dict[float, float]] = {}
+
+    def on_truth(r):
+        truth.setdefault(r.location, {})[round(r.t_s, 1)] = r.pressure_kpa
+    frames = list(sim.frames(on_truth))
+    t = np.array([f[0] for f in frames])
+    arb = np.array([f[1] for f in frames], dtype=np.uint32)
+    length = np.array([len(f[2]) for f in frames], dtype=np.uint8)
+    payload = np.array([int.from_bytes(f[2], "little") for f in frames], dtype=np.uint64)
+    return (t, arb, length, payload), truth
+
+
+def _errors(engine: Engine, frames, truth) -> dict[float, float]:
+    """Bus time (whole seconds) -> the mean relative pressure error of the valid estimates (all wheels)."""
+    t, arb, length, payload = frames
+    k, out, next_s = 0, {}, -math.inf
+    while k < len(t):
+        k, why = engine.ingest(t, arb, length, payload, k, polls=True)
+        if why == Stop.POLL:
+            now = float(t[k - 1])
+            engine.poll(now)
+            if now >= next_s:
+                next_s = now + 1.0
+                tt = round(now, 1)
+                e = [r.estimate.pressure_pa / 1000.0 / truth[r.location][tt] - 1.0
+                     for r in engine.report(now) if r.valid and tt in truth[r.location]]
+                if e:
+                    out[round(now)] = float(np.mean(e))
+    return out
+
+
+def _drive_on(grade: GradeProfile):
+    return _drive(_scenario(280.0, brakes=BrakeApplications(), shifting=False,
+                            retarder=False, grade=grade))
+
+
+@pytest.fixture(scope="module")
+def drives():
+    """The same drive flat and with a 4 % grade from GRADE_AT_M."""
+    return (_drive_on(GradeProfile()),
+            _drive_on(GradeProfile(((0.0, 0.0), (GRADE_AT_M, 0.0),
+                                    (GRADE_AT_M + 400.0, 4.0)))))
+
+
+def _grade_effect(drives, **calibration) -> float:
+    """The common pressure error on the 4 % grade minus the flat drive's at the same time
+    [%] (the tires warm alike on both)."""
+    t_grade = GRADE_AT_M / 20.0
+    flat, up = (_errors(Engine(_config(**calibration)), *d) for d in drives)
+    both = [t for t in up if t_grade + 40.0 <= t < t_grade + 80.0 and t in flat]
+    assert len(both) > 30
+    return 100.0 * float(np.mean([up[t] - flat[t] for t in both]))
+
+
+def test_the_drive_slip_a_grade_puts_in_ccvs1_is_not_a_pressure_change(drives):
+    """CCVS1 is the drive axle's wheel speed: on +4 % its tires slip ~1 % more, which
+    without the correction reads as ~3 % more pressure on every wheel at a_R 0.3 (the
+    tracking held off and the gates off, so that nothing else hides it; the payload the
+    config's, as the correction's slip model takes it)."""
+    on = _grade_effect(drives, tracking_tau_s=1e6)
+    off = _grade_effect(drives, tracking_tau_s=1e6, wheel_reference=False)
+    assert off > 2.0, f"without the correction: {off:+.2f} %"
+    assert abs(on) < 0.5, f"with the correction: {on:+.2f} %"
+
+
+def _learnt_scales(frames, truth) -> list[float]:
+    """Per wheel, its learnt scale (nan: still learning) at the drive's end."""
+    cfg = _config()
+    engine = Engine(dataclasses.replace(cfg, gating=dataclasses.replace(cfg.gating,
+                                                                        enabled=True)))
+    _errors(engine, frames, truth)
+    cal = engine.calibration.status()
+    return [w["v_scale"] * cal["common_scale"] if w["state"] == "calibrated" else math.nan
+            for w in cal["wheels"]]
+
+
+def test_learning_skips_what_the_retarder_does_to_the_wheels(drives, monkeypatch):
+    """A -4 % downhill held by the retarder (its torque is not EEC1's; ERC1 says it acts)
+    and braked now and then: the wheels do not learn from it (they still learn after
+    280 s); learning through those holds (LEARN_SPOILERS empty: as before) ends with
+    scales 1 % (3 % of pressure) from the flat drive's."""
+    from tirevs.engine import calibration
+    flat = _learnt_scales(*drives[0])
+    assert all(math.isfinite(x) for x in flat)
+    down = _drive(_scenario(280.0, brakes=BrakeApplications(
+        applications_per_hour=360.0, seed=5, duration_s=(2.0, 4.0), decel_mps2=(0.5, 1.0),
+        min_speed_mps=8.0), shifting=False, retarder=True,
+        grade=GradeProfile(((0.0, -4.0),))))
+    assert all(math.isnan(x) for x in _learnt_scales(*down))
+    monkeypatch.setattr(calibration, "LEARN_SPOILERS", frozenset())
+    through = _learnt_scales(*down)
+    dev = [abs(a / b - 1.0) for a, b in zip(through, flat)]
+    assert max(dev) > 0.005, dev  # the steer wheels: 1 % of scale, 3 % of pressure
