@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 
-from tirevs.config import ServiceConfig
+from tirevs.config import DRIVEN_RADIUS, ServiceConfig
 from tirevs.engine.wheels import Wheel, WheelSet
 from tirevs.estimators.base import PRESSURE, TEMPERATURE
 from tirevs.estimators.freeroll import free_slip
@@ -34,9 +34,14 @@ SLIP_MAX = 0.05
 
 def reference_wheels(config: ServiceConfig, wheels: WheelSet) -> list[Wheel]:
     """The monitored wheels the speed reference is computed from (empty: not wheel-based,
-    or its wheels are not monitored, or the calibration's ``wheel_reference`` is off)."""
+    or its wheels are not monitored, or the calibration's ``wheel_reference`` is off, or
+    driven wheels run the quarter-car EKF: its slip is its own state, not
+    :func:`free_slip`'s, and the EKF drive of tests/test_calibration.py read 1.08 % with
+    the factor, under 1 % without: not studied further)."""
     axle = WHEEL_BASED.get(config.speed_reference)
     if axle is None or not config.calibration.wheel_reference:
+        return []
+    if config.estimator.name != DRIVEN_RADIUS and any(w.driven for w in config.wheels):
         return []
     if axle == "driven":
         driven = [wh.cfg.location >> 4 for wh in wheels.wheels if wh.cfg.driven]
