@@ -142,3 +142,16 @@ def test_learning_skips_what_the_retarder_does_to_the_wheels(drives, monkeypatch
     through = _learnt_scales(*down)
     dev = [abs(a / b - 1.0) for a, b in zip(through, flat)]
     assert max(dev) > 0.005, dev  # the steer wheels: 1 % of scale, 3 % of pressure
+
+
+def test_the_reference_wheels_are_the_first_driven_axles_and_only_for_a_wheel_reference():
+    from tirevs.engine.reference import reference_wheels
+    cfg = _config()
+    names = lambda c: [wh.cfg.name for wh in reference_wheels(c, Engine(c).wheels)]  # noqa: E731
+    assert names(cfg) == ["drive-left", "drive-right"]
+    assert names(dataclasses.replace(cfg, speed_reference="EBC2.front_axle_mps")) == \
+        ["steer-left", "steer-right"]
+    assert names(dataclasses.replace(cfg, speed_reference="VDS.gnss_speed_mps")) == []
+    assert names(_config(wheel_reference=False)) == []
+    ekf = dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator, name="ekf"))
+    assert names(ekf) == []
