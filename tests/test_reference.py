@@ -129,7 +129,7 @@ def test_learning_skips_what_the_retarder_does_to_the_wheels(drives, monkeypatch
     """A -4 % downhill held by the retarder (its torque is not EEC1's; ERC1 says it acts)
     and braked now and then: the wheels do not learn from it (they still learn after
     280 s); learning through those holds (LEARN_SPOILERS empty: as before) ends with
-    scales 1 % (3 % of pressure) from the flat drive's."""
+    scales 0.1-0.25 % (0.3-0.8 % of pressure) from the flat drive's."""
     from tirevs.engine import calibration
     flat = _learnt_scales(*drives[0])
     assert all(math.isfinite(x) for x in flat)
@@ -141,7 +141,7 @@ def test_learning_skips_what_the_retarder_does_to_the_wheels(drives, monkeypatch
     monkeypatch.setattr(calibration, "LEARN_SPOILERS", frozenset())
     through = _learnt_scales(*down)
     dev = [abs(a / b - 1.0) for a, b in zip(through, flat)]
-    assert max(dev) > 0.005, dev  # the steer wheels: 1 % of scale, 3 % of pressure
+    assert max(dev) > 0.0015, dev  # 0.5 % of pressure at a_R 0.3
 
 
 def test_the_reference_wheels_are_the_first_driven_axles_and_only_for_a_wheel_reference():

@@ -33,6 +33,9 @@ from tirevs.engine.warning import NO_WARNING, UNDER
 from tirevs.engine.wheels import Wheel, WheelSet
 from tirevs.estimators.base import PRESSURE, TEMPERATURE
 from tirevs.model import (
+    I_FZ,
+    I_SPEEDK,
+    I_TB1,
     effective_radius,
     stationary_temperature,
     time_constant,
@@ -158,7 +161,7 @@ class WheelCalibration:
     """One wheel's calibration: its state, the scale learnt, its reference."""
 
     __slots__ = ("calibrated", "learned_s", "v_scale", "reference_kpa", "calibrated_at_s",
-                 "seed_sum", "seed_n", "seeded", "deviation", "temperature_degc", "prm",
+                 "seed_sum", "seed_n", "seeded", "deviation", "t_base", "heat", "prm",
                  "settle_until_s", "diverged_seen_s")
 
     def __init__(self, reference_kpa: float, prm: np.ndarray) -> None:
@@ -168,7 +171,11 @@ class WheelCalibration:
         #: the last divergence of the wheel's estimator seen (bus time)
         self.diverged_seen_s = -math.inf
         #: the tire temperature by the thermal model (9)-(11), open loop (nan: not started)
-        self.temperature_degc = math.nan
+        #: eq. (11) is linear in the load F_z and (10) does not depend on it: the
+        #: temperature is ``t_base + F_z heat``, each low-passed by (10), so that a load
+        #: learnt later applies to the whole drive (tirevs.engine.reference)
+        self.t_base = math.nan
+        self.heat = 0.0
         self.calibrated = False
         self.learned_s = 0.0
         self.v_scale = 1.0
@@ -178,6 +185,15 @@ class WheelCalibration:
         self.seed_n = 0
         self.seeded = False
         self.deviation: dict[str, float | None] = {}
+
+    @property
+    def temperature_degc(self) -> float:
+        """The tire temperature by (9)-(11) at the load in ``prm`` (nan: not started)."""
+        return self.t_base + self.prm[I_FZ] * self.heat
+
+    @temperature_degc.setter
+    def temperature_degc(self, value: float) -> None:
+        self.t_base = value - self.prm[I_FZ] * self.heat
 
     def restart(self) -> None:
         """Learn again (a reset), from the scale learnt so far."""
@@ -219,6 +235,10 @@ class Calibration:
         #: a wheel-based reference's own slip and speed growth (1.0: not wheel-based)
         self.reference = WheelReference(config, wheels)
         self._ref = 1.0
+        self._fz0 = [float(c.prm[I_FZ]) for c in self.cal]  # the config's loads
+        ref = {wh.index for wh in self.reference.wheels}
+        self._load_groups = ([wh.index for wh in wheels.wheels if wh.index in ref],
+                             [wh.index for wh in wheels.wheels if not wh.cfg.driven])
         self._abs = _AbsoluteRatio()
         self._next_s = -math.inf
         self._last_t = math.nan
@@ -291,7 +311,10 @@ class Calibration:
         if self._last_v == self._last_v:
             self._accel += dt / (ACCEL_TAU_S + dt) * ((v - self._last_v) / dt - self._accel)
         self._last_v = v
-        self._ref = self.reference.update(v * self.common_scale)
+        self._ref = self.reference.update(v * self.common_scale, [
+            (self._warm_reference_kpa(wh, c, c.temperature_degc) / 100.0,
+             c.reference_kpa / 100.0)
+            for wh, c in ((w, self.cal[w.index]) for w in self.reference.wheels)])
         cfg = self.config
         in_window = cfg.speed_min_mps <= v <= cfg.speed_max_mps \
             and abs(self._accel) <= cfg.steady_accel_mps2
@@ -313,6 +336,7 @@ class Calibration:
         common = [e for e, c in zip(errors, self.cal) if c.calibrated and e == e]
         if in_window:
             self._track(common, dt)
+            self._learn_load(errors, dt)
         self._warning_offsets(common)
         self._deviations(errors)
         self._apply()
@@ -328,9 +352,11 @@ class Calibration:
                 temp = float(wh.est.state[TEMPERATURE]) if wh.started else self._t_amb
                 c.temperature_degc = temp if math.isfinite(temp) else self._t_amb
             v_w = v * self._scale(c)
-            tau = time_constant(v_w, c.prm)
-            c.temperature_degc += dt / (tau + dt) * (
-                stationary_temperature(v_w, self._t_amb, c.prm) - c.temperature_degc)
+            k = dt / (time_constant(v_w, c.prm) + dt)
+            heat = c.prm[I_TB1] * abs(v_w) * c.prm[I_SPEEDK]  # (11)'s load term per N
+            c.t_base += k * (stationary_temperature(v_w, self._t_amb, c.prm)
+                             - c.prm[I_FZ] * heat - c.t_base)
+            c.heat += k * (heat - c.heat)
 
     def _resume_diverged(self) -> None:
         """A wheel whose estimator restarted after a divergence from a temperature far from
@@ -409,6 +435,18 @@ class Calibration:
             return
         m = min(max(float(np.median(common)), -ERROR_CLIP), ERROR_CLIP)
         self.common_scale *= 1.0 - self._a_r_common * m * dt / self.config.tracking_tau_s
+
+    def _learn_load(self, errors: Sequence[float], dt: float) -> None:
+        """The reference wheels' radius over the free wheels' against the model's slip: the
+        load (tirevs.engine.reference), into every wheel's thermal model (11) (the payload
+        taken to load every axle alike: the simulator's ``payload_factor``)."""
+        ref, free = ([self.a_r[i] * errors[i] for i in g if errors[i] == errors[i]
+                      and self.cal[i].calibrated] for g in self._load_groups)
+        if not (ref and free) or not self.reference.learn_load(
+                float(np.mean(ref)) - float(np.mean(free)), dt):
+            return
+        for c, fz in zip(self.cal, self._fz0):
+            c.prm[I_FZ] = fz * self.reference.load
 
     def _warning_offsets(self, common: Sequence[float]) -> None:
         """The warning compares each wheel with the others at once, in and out of the

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tirevs.config import DRIVEN_RADIUS, GatingConfig, ServiceConfig
+from tirevs.engine import reference
 from tirevs.engine.gates import Gate, Source
 from tirevs.j1939.context import PGN_EEC3, ContextTables
 
@@ -56,6 +57,9 @@ def wheel_gates(config: ServiceConfig) -> list[int]:
     wheel_based = config.speed_reference.startswith(WHEEL_BASED_REFERENCES)
     free, driven = (WHEEL_BASED_GATES, WHEEL_BASED_GATES) if wheel_based else \
         (FREE_GATES, RADIUS_GATES)
+    if wheel_based and reference.corrected(config):
+        # its wheels' slip corrected (tirevs.engine.reference): a grade is no hold
+        free = driven = WHEEL_BASED_GATES & ~(1 << Gate.GRADE)
     return [free if not w.driven else driven if radius else QUARTER_GATES
             for w in config.wheels]
 

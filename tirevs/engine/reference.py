@@ -16,12 +16,17 @@ constant part. docs/architecture.md "The wheel-based reference" has the numbers.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
+
+import numpy as np
 
 from tirevs.config import DRIVEN_RADIUS, ServiceConfig
-from tirevs.engine.wheels import Wheel, WheelSet
 from tirevs.estimators.base import PRESSURE, TEMPERATURE
 from tirevs.estimators.freeroll import free_slip
-from tirevs.model import effective_radius
+from tirevs.model import I_FZ, effective_radius
+
+if TYPE_CHECKING:  # tirevs.engine.gating imports this module, and wheels imports gating
+    from tirevs.engine.wheels import Wheel, WheelSet
 
 #: the reference signals computed from wheel speeds, and from which axle: "driven" the first
 #: driven axle's wheels (CCVS1, SPN 84, as the engine or tachograph ECU computes it), 0 the
@@ -30,19 +35,34 @@ WHEEL_BASED = {"CCVS1.vehicle_speed_mps": "driven", "EBC2.front_axle_mps": 0}
 #: the factor's slip is bounded by this: beyond it the wheels spin or lock, a moment the
 #: gates hold (a model at its adhesion limit says nothing about the speed)
 SLIP_MAX = 0.05
+#: the load ratio's regression forgets over this [s] of accepted samples
+LOAD_TAU_S = 1200.0
+#: it is used once the model's slip has varied this much (standard deviation: a grade of
+#: 2-4 % moves the drive slip by 0.5-1 %; a flat cruise by under 0.1 %) over this long [s]
+LOAD_MIN_SLIP_SD = 1.5e-3
+LOAD_MIN_S = 60.0
+#: the load ratio is held within these (a truck's mass varies up to 4x between empty and
+#: loaded, ../shared/ITPMS.md; the config's loads are taken to be within this of the truth)
+LOAD_BOUNDS = (0.6, 1.8)
+
+
+def corrected(config: ServiceConfig) -> bool:
+    """Whether the calibration corrects the wheel-based reference: it is one, calibration
+    and its ``wheel_reference`` are on, and no driven wheel runs the quarter-car EKF (its
+    slip is its own state, not :func:`free_slip`'s; the EKF drive of
+    tests/test_calibration.py read 1.08 % with the factor, under 1 % without: not studied
+    further). Then a grade need not hold the wheels (tirevs.engine.gating)."""
+    return config.speed_reference in WHEEL_BASED and config.calibration.enabled and \
+        config.calibration.wheel_reference and not (
+            config.estimator.name != DRIVEN_RADIUS and any(w.driven for w in config.wheels))
 
 
 def reference_wheels(config: ServiceConfig, wheels: WheelSet) -> list[Wheel]:
-    """The monitored wheels the speed reference is computed from (empty: not wheel-based,
-    or its wheels are not monitored, or the calibration's ``wheel_reference`` is off, or
-    driven wheels run the quarter-car EKF: its slip is its own state, not
-    :func:`free_slip`'s, and the EKF drive of tests/test_calibration.py read 1.08 % with
-    the factor, under 1 % without: not studied further)."""
-    axle = WHEEL_BASED.get(config.speed_reference)
-    if axle is None or not config.calibration.wheel_reference:
+    """The monitored wheels the speed reference is computed from (empty: not
+    :func:`corrected`, or its wheels are not monitored)."""
+    if not corrected(config):
         return []
-    if config.estimator.name != DRIVEN_RADIUS and any(w.driven for w in config.wheels):
-        return []
+    axle = WHEEL_BASED[config.speed_reference]
     if axle == "driven":
         driven = [wh.cfg.location >> 4 for wh in wheels.wheels if wh.cfg.driven]
         if not driven:
@@ -58,14 +78,48 @@ class WheelReference:
     def __init__(self, config: ServiceConfig, wheels: WheelSet) -> None:
         self.wheels = reference_wheels(config, wheels)
         self.factor = 1.0
+        #: the reference wheels' model slip at the config's load (nan: none now)
+        self.slip = math.nan
+        #: the true load over the config's, learnt from the slip (1.0 until learnt)
+        self.load = 1.0
+        self._prm = [wh.prm.copy() for wh in self.wheels]  # at the learnt load
+        self._reg = np.zeros(5)  # forgetting sums: weight, x, y, xx, xy
+        self._reg_s = 0.0
 
-    def update(self, v_mps: float) -> float:
+    def learn_load(self, y: float, dt: float) -> bool:
+        """One sample of the relative radius of the reference wheels over the free wheels'
+        ``y`` (their estimates' mean relative errors times a_R): its slope on the model's
+        slip at the config's load is ``1 - F_z,config / F_z,true``, whatever the load used
+        so far (docs/architecture.md). Returns True when the learnt load changed."""
+        x = self.slip
+        if not (self.wheels and math.isfinite(x) and math.isfinite(y)):
+            return False
+        a = dt / LOAD_TAU_S
+        self._reg = self._reg * (1.0 - a) + a * np.array([1.0, x, y, x * x, x * y])
+        self._reg_s += dt
+        w, sx, sy, sxx, sxy = self._reg
+        var = sxx / w - (sx / w) ** 2
+        if self._reg_s < LOAD_MIN_S or not var >= LOAD_MIN_SLIP_SD ** 2:
+            return False
+        b = (sxy / w - sx * sy / w / w) / var
+        load = min(max(1.0 / (1.0 - b), LOAD_BOUNDS[0]), LOAD_BOUNDS[1]) if b < 1.0 \
+            else LOAD_BOUNDS[1]
+        self.load = load
+        for prm, wh in zip(self._prm, self.wheels):
+            prm[I_FZ] = wh.prm[I_FZ] * load
+        return True
+
+    def update(self, v_mps: float, warm_bar: list[float] | None = None) -> float:
         """The factor at vehicle speed ``v_mps`` (the reference already scaled), from the
-        reference wheels' current estimator states; the last one where none is usable."""
+        reference wheels' current estimator states; the last one where none is usable.
+        ``warm_bar``: per reference wheel, (its reference pressure at the thermal model's
+        temperature, its cold reference) [bar]: the radius its warming adds, fed forward
+        (else left to the calibration's common tracking, which lags a warming tire by its
+        time constant: 0.5-0.8 % of pressure on the real drives)."""
         if not self.wheels:
             return 1.0
-        total, n = 0.0, 0
-        for wh in self.wheels:
+        total, n, slips = 0.0, 0, 0.0
+        for k, (wh, prm) in enumerate(zip(self.wheels, self._prm)):
             if not wh.started:
                 continue
             x = wh.est.state
@@ -74,16 +128,24 @@ class WheelReference:
                 continue
             u = wh.est.input_torque() if wh.cfg.driven else math.nan
             lam = 0.0
+            lam_cfg = 0.0
             if wh.cfg.driven and not math.isfinite(u):
                 lam = math.nan  # the torque not known now: no factor from this wheel
             else:
-                lam = float(free_slip(temp, p, v_mps, omega, wh.prm, u,
-                                      2.0 if wh.cfg.dual else 1.0))
+                tires = 2.0 if wh.cfg.dual else 1.0
+                lam = float(free_slip(temp, p, v_mps, omega, prm, u, tires))
+                lam_cfg = lam if self.load == 1.0 else \
+                    float(free_slip(temp, p, v_mps, omega, wh.prm, u, tires))
             if not abs(lam) <= SLIP_MAX:
                 continue
-            grow = effective_radius(p, v_mps, wh.prm) / effective_radius(p, 0.0, wh.prm)
+            slips += lam_cfg
+            warm, cold = warm_bar[k] if warm_bar is not None else (p, p)
+            if not (math.isfinite(warm) and math.isfinite(cold)):
+                warm = cold = p
+            grow = effective_radius(warm, v_mps, wh.prm) / effective_radius(cold, 0.0, wh.prm)
             total += grow * (1.0 - lam)
             n += 1
+        self.slip = slips / n if n else math.nan
         if n:
             self.factor = total / n
         return self.factor
