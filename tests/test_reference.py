@@ -155,3 +155,59 @@ def test_the_reference_wheels_are_the_first_driven_axles_and_only_for_a_wheel_re
     assert names(_config(wheel_reference=False)) == []
     ekf = dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator, name="ekf"))
     assert names(ekf) == []
+
+
+def test_the_grade_holds_the_wheels_only_while_the_reference_is_not_corrected():
+    from tirevs.engine.gates import Gate
+    from tirevs.engine.gating import wheel_gates
+    grade = 1 << Gate.GRADE
+
+    def gates(**calibration):
+        cfg = _config(**calibration)
+        return wheel_gates(dataclasses.replace(cfg, gating=dataclasses.replace(
+            cfg.gating, enabled=True)))
+    assert not any(g & grade for g in gates())
+    assert all(g & grade for g in gates(wheel_reference=False))
+
+
+def _mean_error(engine: Engine, drive, since_s: float) -> float:
+    errors = _errors(engine, *drive)
+    return 100.0 * float(np.mean([e for t, e in errors.items() if t >= since_s]))
+
+
+def test_the_reference_tires_warming_is_fed_forward(drives, monkeypatch):
+    """From cold tires at 20 m/s the drive tires warm ~1 K/min and CCVS1 (their speed) reads
+    lower and lower: the common tracking alone lags it (its 30 s time constant on a ramp);
+    fed forward by the thermal model the common error is smaller."""
+    from tirevs.engine.reference import WheelReference
+    fed = _mean_error(Engine(_config()), drives[0], 200.0)
+    plain = WheelReference.update
+    monkeypatch.setattr(WheelReference, "update", lambda self, v, warm=None: plain(self, v))
+    lagged = _mean_error(Engine(_config()), drives[0], 200.0)
+    assert abs(fed) < 0.5 * abs(lagged), (fed, lagged)
+
+
+@pytest.fixture(scope="module")
+def hilly_heavy():
+    """The 4x2 with its payload 30 % over the config's on +-4 % grades."""
+    pts = ((0.0, 0.0), (1000.0, 0.0), (1400.0, 4.0), (2400.0, 4.0), (2800.0, 0.0),
+           (3800.0, 0.0), (4200.0, -4.0), (5200.0, -4.0), (5600.0, 0.0), (6600.0, 0.0),
+           (7000.0, 4.0), (8000.0, 4.0), (8400.0, 0.0))
+    sc = _scenario(440.0, brakes=BrakeApplications(), shifting=False, retarder=False,
+                   grade=GradeProfile(pts))
+    return _drive(sc.with_changes(payload_factor=1.3))
+
+
+def test_the_drive_axles_load_is_learnt_from_its_slip(hilly_heavy, monkeypatch):
+    """The drive ends' radius against the free steer wheels' on the grades: the load 1.3x
+    the config's within 0.15, and the pressure error smaller than without learning it (its
+    thermal model (11) at the config's load is colder than the tires)."""
+    from tirevs.engine import reference
+    engine = Engine(_config())
+    learnt = _mean_error(engine, hilly_heavy, 300.0)
+    assert abs(engine.calibration.reference.load - 1.3) < 0.15
+    monkeypatch.setattr(reference, "LOAD_MIN_S", math.inf)
+    engine = Engine(_config())
+    config_load = _mean_error(engine, hilly_heavy, 300.0)
+    assert engine.calibration.reference.load == 1.0
+    assert abs(learnt) < abs(config_load), (learnt, config_load)
