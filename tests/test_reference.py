@@ -147,7 +147,7 @@ def test_learning_skips_what_the_retarder_does_to_the_wheels(drives, monkeypatch
 def test_the_reference_wheels_are_the_first_driven_axles_and_only_for_a_wheel_reference():
     from tirevs.engine.reference import reference_wheels
     cfg = _config()
-    names = lambda c: [wh.cfg.name for wh in reference_wheels(c, Engine(c).wheels)]  # noqa: E731
+    names = lambda c: [wh.cfg.name for wh in reference_wheels(c, Engine(c).wheels)]
     assert names(cfg) == ["drive-left", "drive-right"]
     assert names(dataclasses.replace(cfg, speed_reference="EBC2.front_axle_mps")) == \
         ["steer-left", "steer-right"]

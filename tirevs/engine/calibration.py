@@ -235,10 +235,6 @@ class Calibration:
         #: a wheel-based reference's own slip and speed growth (1.0: not wheel-based)
         self.reference = WheelReference(config, wheels)
         self._ref = 1.0
-        self._fz0 = [float(c.prm[I_FZ]) for c in self.cal]  # the config's loads
-        ref = {wh.index for wh in self.reference.wheels}
-        self._load_groups = ([wh.index for wh in wheels.wheels if wh.index in ref],
-                             [wh.index for wh in wheels.wheels if not wh.cfg.driven])
         self._abs = _AbsoluteRatio()
         self._next_s = -math.inf
         self._last_t = math.nan
@@ -336,7 +332,11 @@ class Calibration:
         common = [e for e, c in zip(errors, self.cal) if c.calibrated and e == e]
         if in_window:
             self._track(common, dt)
-            self._learn_load(errors, dt)
+            # the load learnt from the slip into every wheel's thermal model (11) (the
+            # payload taken to load every axle alike: the simulator's payload_factor)
+            if self.reference.learn(errors, self.a_r, [c.calibrated for c in self.cal], dt):
+                for wh, c in zip(self.wheels.wheels, self.cal):
+                    c.prm[I_FZ] = wh.prm[I_FZ] * self.reference.load
         self._warning_offsets(common)
         self._deviations(errors)
         self._apply()
@@ -382,10 +382,8 @@ class Calibration:
         out = []
         for wh, c in zip(self.wheels.wheels, self.cal):
             e = math.nan
-            # a learning wheel a gate holds for LEARN_SPOILERS does not learn: its
-            # estimate stands still on a slip the bus does not explain, and the loop
-            # would integrate that error (the 4x2's 30 degC drive learnt a scale 15 % off
-            # through its brakes and retarder and warned on every wheel)
+            # a learning wheel held for LEARN_SPOILERS stands still on a slip the bus
+            # does not explain: the loop would integrate that error (docs/architecture.md)
             if wh.started and c.temperature_degc == c.temperature_degc and \
                     self.wheels.reason(wh, t_s) in (Reason.OK, Reason.CALIBRATING) and \
                     self.inputs.gate_holding(wh.index, t_s) not in LEARN_SPOILERS:
@@ -435,18 +433,6 @@ class Calibration:
             return
         m = min(max(float(np.median(common)), -ERROR_CLIP), ERROR_CLIP)
         self.common_scale *= 1.0 - self._a_r_common * m * dt / self.config.tracking_tau_s
-
-    def _learn_load(self, errors: Sequence[float], dt: float) -> None:
-        """The reference wheels' radius over the free wheels' against the model's slip: the
-        load (tirevs.engine.reference), into every wheel's thermal model (11) (the payload
-        taken to load every axle alike: the simulator's ``payload_factor``)."""
-        ref, free = ([self.a_r[i] * errors[i] for i in g if errors[i] == errors[i]
-                      and self.cal[i].calibrated] for g in self._load_groups)
-        if not (ref and free) or not self.reference.learn_load(
-                float(np.mean(ref)) - float(np.mean(free)), dt):
-            return
-        for c, fz in zip(self.cal, self._fz0):
-            c.prm[I_FZ] = fz * self.reference.load
 
     def _warning_offsets(self, common: Sequence[float]) -> None:
         """The warning compares each wheel with the others at once, in and out of the

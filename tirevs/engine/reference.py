@@ -16,6 +16,7 @@ constant part. docs/architecture.md "The wheel-based reference" has the numbers.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -85,6 +86,20 @@ class WheelReference:
         self._prm = [wh.prm.copy() for wh in self.wheels]  # at the learnt load
         self._reg = np.zeros(5)  # forgetting sums: weight, x, y, xx, xy
         self._reg_s = 0.0
+        ref = {wh.index for wh in self.wheels}
+        self._groups = ([wh.index for wh in wheels.wheels if wh.index in ref],
+                        [wh.index for wh in wheels.wheels if not wh.cfg.driven])
+
+    def learn(self, errors: Sequence[float], a_r: Sequence[float],
+              calibrated: Sequence[bool], dt: float) -> bool:
+        """One sample of every wheel's relative pressure error (nan: none) for
+        :meth:`learn_load`: the reference wheels' mean radius error (a_R times it) minus the
+        free wheels', those calibrated. Returns True when the learnt load changed."""
+        ref, free = ([a_r[i] * errors[i] for i in g if errors[i] == errors[i] and calibrated[i]]
+                     for g in self._groups)
+        if not (ref and free):
+            return False
+        return self.learn_load(float(np.mean(ref)) - float(np.mean(free)), dt)
 
     def learn_load(self, y: float, dt: float) -> bool:
         """One sample of the relative radius of the reference wheels over the free wheels'
