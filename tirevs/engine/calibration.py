@@ -26,11 +26,16 @@ import numpy as np
 from tirevs.config import CalibrationConfig, ServiceConfig
 from tirevs.engine.admission import Admission
 from tirevs.engine.checkpoint import WheelCheckpoint
+from tirevs.engine.gates import Gate
+from tirevs.engine.reference import WheelReference
 from tirevs.engine.report import Reason
 from tirevs.engine.warning import NO_WARNING, UNDER
 from tirevs.engine.wheels import Wheel, WheelSet
 from tirevs.estimators.base import PRESSURE, TEMPERATURE
 from tirevs.model import (
+    I_FZ,
+    I_SPEEDK,
+    I_TB1,
     effective_radius,
     stationary_temperature,
     time_constant,
@@ -57,6 +62,11 @@ ABS_MIN_SAMPLES = 30
 #: a reference over the absolute speed outside these is a glitch, not a scale (a wheel-based
 #: reference is 1-3 % off, a GNSS fix that jumps is far more)
 ABS_RATIO_BOUNDS = (0.8, 1.25)
+#: the gates whose hold spoils a learning sample: a torque the bus does not report (brakes,
+#: retarder, ABS), or the wrong gear's (a shift, ETC2 late) slips the wheels and the
+#: reference's; a grade does not (its torque is EEC1's, the reference's slip follows it:
+#: tirevs.engine.reference), nor the torque balance (the temperature channel's)
+LEARN_SPOILERS = frozenset(int(g) for g in Gate if g not in (Gate.GRADE, Gate.TORQUE_BALANCE))
 #: at most one log line per this much bus time for refused resets
 REFUSAL_LOG_PERIOD_S = 10.0
 #: a wheel restarted after a divergence whose estimator's temperature is further than this
@@ -151,7 +161,7 @@ class WheelCalibration:
     """One wheel's calibration: its state, the scale learnt, its reference."""
 
     __slots__ = ("calibrated", "learned_s", "v_scale", "reference_kpa", "calibrated_at_s",
-                 "seed_sum", "seed_n", "seeded", "deviation", "temperature_degc", "prm",
+                 "seed_sum", "seed_n", "seeded", "deviation", "t_base", "heat", "prm",
                  "settle_until_s", "diverged_seen_s")
 
     def __init__(self, reference_kpa: float, prm: np.ndarray) -> None:
@@ -161,7 +171,11 @@ class WheelCalibration:
         #: the last divergence of the wheel's estimator seen (bus time)
         self.diverged_seen_s = -math.inf
         #: the tire temperature by the thermal model (9)-(11), open loop (nan: not started)
-        self.temperature_degc = math.nan
+        #: eq. (11) is linear in the load F_z and (10) does not depend on it: the
+        #: temperature is ``t_base + F_z heat``, each low-passed by (10), so that a load
+        #: learnt later applies to the whole drive (tirevs.engine.reference)
+        self.t_base = math.nan
+        self.heat = 0.0
         self.calibrated = False
         self.learned_s = 0.0
         self.v_scale = 1.0
@@ -171,6 +185,15 @@ class WheelCalibration:
         self.seed_n = 0
         self.seeded = False
         self.deviation: dict[str, float | None] = {}
+
+    @property
+    def temperature_degc(self) -> float:
+        """The tire temperature by (9)-(11) at the load in ``prm`` (nan: not started)."""
+        return self.t_base + self.prm[I_FZ] * self.heat
+
+    @temperature_degc.setter
+    def temperature_degc(self, value: float) -> None:
+        self.t_base = value - self.prm[I_FZ] * self.heat
 
     def restart(self) -> None:
         """Learn again (a reset), from the scale learnt so far."""
@@ -209,6 +232,9 @@ class Calibration:
         self.cal = [WheelCalibration(wh.monitor.reference_kpa, wh.est.params.to_array())
                     for wh in wheels.wheels]
         self.common_scale = 1.0
+        #: a wheel-based reference's own slip and speed growth (1.0: not wheel-based)
+        self.reference = WheelReference(config, wheels)
+        self._ref = 1.0
         self._abs = _AbsoluteRatio()
         self._next_s = -math.inf
         self._last_t = math.nan
@@ -281,6 +307,10 @@ class Calibration:
         if self._last_v == self._last_v:
             self._accel += dt / (ACCEL_TAU_S + dt) * ((v - self._last_v) / dt - self._accel)
         self._last_v = v
+        self._ref = self.reference.update(v * self.common_scale, [
+            (self._warm_reference_kpa(wh, c, c.temperature_degc) / 100.0,
+             c.reference_kpa / 100.0)
+            for wh, c in ((w, self.cal[w.index]) for w in self.reference.wheels)])
         cfg = self.config
         in_window = cfg.speed_min_mps <= v <= cfg.speed_max_mps \
             and abs(self._accel) <= cfg.steady_accel_mps2
@@ -293,7 +323,8 @@ class Calibration:
                 if c.calibrated:
                     continue
                 if not c.seeded:
-                    if t_s - wh.t_omega <= inputs.stale_s[wh.speed_pgn]:
+                    if t_s - wh.t_omega <= inputs.stale_s[wh.speed_pgn] and \
+                            inputs.gate_holding(wh.index, t_s) not in LEARN_SPOILERS:
                         self._seed(wh, c, v, dt)
                 elif e == e and t_s >= c.settle_until_s:
                     self._learn(wh, c, e, dt, t_s)
@@ -301,6 +332,11 @@ class Calibration:
         common = [e for e, c in zip(errors, self.cal) if c.calibrated and e == e]
         if in_window:
             self._track(common, dt)
+            # the load learnt from the slip into every wheel's thermal model (11) (the
+            # payload taken to load every axle alike: the simulator's payload_factor)
+            if self.reference.learn(errors, self.a_r, [c.calibrated for c in self.cal], dt):
+                for wh, c in zip(self.wheels.wheels, self.cal):
+                    c.prm[I_FZ] = wh.prm[I_FZ] * self.reference.load
         self._warning_offsets(common)
         self._deviations(errors)
         self._apply()
@@ -316,9 +352,11 @@ class Calibration:
                 temp = float(wh.est.state[TEMPERATURE]) if wh.started else self._t_amb
                 c.temperature_degc = temp if math.isfinite(temp) else self._t_amb
             v_w = v * self._scale(c)
-            tau = time_constant(v_w, c.prm)
-            c.temperature_degc += dt / (tau + dt) * (
-                stationary_temperature(v_w, self._t_amb, c.prm) - c.temperature_degc)
+            k = dt / (time_constant(v_w, c.prm) + dt)
+            heat = c.prm[I_TB1] * abs(v_w) * c.prm[I_SPEEDK]  # (11)'s load term per N
+            c.t_base += k * (stationary_temperature(v_w, self._t_amb, c.prm)
+                             - c.prm[I_FZ] * heat - c.t_base)
+            c.heat += k * (heat - c.heat)
 
     def _resume_diverged(self) -> None:
         """A wheel whose estimator restarted after a divergence from a temperature far from
@@ -344,8 +382,11 @@ class Calibration:
         out = []
         for wh, c in zip(self.wheels.wheels, self.cal):
             e = math.nan
+            # a learning wheel held for LEARN_SPOILERS stands still on a slip the bus
+            # does not explain: the loop would integrate that error (docs/architecture.md)
             if wh.started and c.temperature_degc == c.temperature_degc and \
-                    self.wheels.reason(wh, t_s) in (Reason.OK, Reason.CALIBRATING):
+                    self.wheels.reason(wh, t_s) in (Reason.OK, Reason.CALIBRATING) and \
+                    self.inputs.gate_holding(wh.index, t_s) not in LEARN_SPOILERS:
                 p_kpa = float(wh.est.state[PRESSURE]) * 100.0
                 e = p_kpa / self._warm_reference_kpa(wh, c, c.temperature_degc) - 1.0
             out.append(e)
@@ -359,7 +400,7 @@ class Calibration:
         v_w = v * self._scale(c)
         radius = effective_radius(
             self._warm_reference_kpa(wh, c, c.temperature_degc) / 100.0, v_w, c.prm)
-        c.seed_sum += radius * wh.omega / (v * self.common_scale)
+        c.seed_sum += radius * wh.omega / (v * self.common_scale * self._ref)
         c.seed_n += 1
         c.learned_s += dt
         if c.learned_s >= SEED_S:
@@ -418,7 +459,7 @@ class Calibration:
                 and abs(self._accel) <= cfg.steady_accel_mps2
                 and ABS_RATIO_BOUNDS[0] < v / v_abs < ABS_RATIO_BOUNDS[1]):
             return  # outside the window, or a GNSS glitch: hold
-        self._abs.add(t_s, v / v_abs, all(c.calibrated for c in self.cal),
+        self._abs.add(t_s, v * self._ref / v_abs, all(c.calibrated for c in self.cal),
                       cfg.absolute_tau_s)
 
     def _deviations(self, errors: Sequence[float]) -> None:
@@ -440,7 +481,7 @@ class Calibration:
 
     def _scale(self, c: WheelCalibration) -> float:
         """The scale of a wheel's speed reference."""
-        return c.v_scale * self.common_scale
+        return c.v_scale * self.common_scale * self._ref
 
     def _apply(self) -> None:
         """The scales into the kernel's WHEEL records, and who is calibrating."""

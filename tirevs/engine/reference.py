@@ -1,0 +1,166 @@
+"""The wheel-based speed reference as what it is: wheels turning, with their slip.
+
+CCVS1's wheel-based speed (SPN 84) is the ECU's wheel (or tailshaft) speed times a configured
+circumference, from the first driven axle (tirevs.sim.vehicle.Ccvs1Spec; ../shared/ITPMS.md);
+EBC2's front axle speed (SPN 904) is the front axle's. Such a reference is
+``v_ref = omega_ref C / (2 pi)`` while the vehicle runs at ``v = omega_ref R(v) (1 - lambda)``
+(eqs. (1), (12)): it carries its own wheels' drive slip (the torque on a 4 % grade slips the
+drive tires ~1 %, 3 % of pressure on every wheel at a_R 0.3) and their radius growth with
+speed (b_R: 0.04 % per km/h). :class:`WheelReference` gives the factor ``(R(v) / R(0)) (1 -
+lambda)`` of the reference's wheels, from their own estimators (pressure, temperature,
+wheel torque) and model parameters, by which the calibration multiplies the reference so
+that every wheel sees the vehicle's speed; the scale the calibration learns absorbs its
+constant part. docs/architecture.md "The wheel-based reference" has the numbers.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from tirevs.config import DRIVEN_RADIUS, ServiceConfig
+from tirevs.estimators.base import PRESSURE, TEMPERATURE
+from tirevs.estimators.freeroll import free_slip
+from tirevs.model import I_FZ, effective_radius
+
+if TYPE_CHECKING:  # tirevs.engine.gating imports this module, and wheels imports gating
+    from tirevs.engine.wheels import Wheel, WheelSet
+
+#: the reference signals computed from wheel speeds, and from which axle: "driven" the first
+#: driven axle's wheels (CCVS1, SPN 84, as the engine or tachograph ECU computes it), 0 the
+#: front axle's (EBC2 SPN 904)
+WHEEL_BASED = {"CCVS1.vehicle_speed_mps": "driven", "EBC2.front_axle_mps": 0}
+#: the factor's slip is bounded by this: beyond it the wheels spin or lock, a moment the
+#: gates hold (a model at its adhesion limit says nothing about the speed)
+SLIP_MAX = 0.05
+#: the load ratio's regression forgets over this [s] of accepted samples
+LOAD_TAU_S = 1200.0
+#: it is used once the model's slip has varied this much (standard deviation: a grade of
+#: 2-4 % moves the drive slip by 0.5-1 %; a flat cruise by under 0.1 %) over this long [s]
+LOAD_MIN_SLIP_SD = 1.5e-3
+LOAD_MIN_S = 60.0
+#: the load ratio is held within these (a truck's mass varies up to 4x between empty and
+#: loaded, ../shared/ITPMS.md; the config's loads are taken to be within this of the truth)
+LOAD_BOUNDS = (0.6, 1.8)
+
+
+def corrected(config: ServiceConfig) -> bool:
+    """Whether the calibration corrects the wheel-based reference: it is one, calibration
+    and its ``wheel_reference`` are on, and no driven wheel runs the quarter-car EKF (its
+    slip is its own state, not :func:`free_slip`'s; the EKF drive of
+    tests/test_calibration.py read 1.08 % with the factor, under 1 % without: not studied
+    further). Then a grade need not hold the wheels (tirevs.engine.gating)."""
+    return config.speed_reference in WHEEL_BASED and config.calibration.enabled and \
+        config.calibration.wheel_reference and not (
+            config.estimator.name != DRIVEN_RADIUS and any(w.driven for w in config.wheels))
+
+
+def reference_wheels(config: ServiceConfig, wheels: WheelSet) -> list[Wheel]:
+    """The monitored wheels the speed reference is computed from (empty: not
+    :func:`corrected`, or its wheels are not monitored)."""
+    if not corrected(config):
+        return []
+    axle = WHEEL_BASED[config.speed_reference]
+    if axle == "driven":
+        driven = [wh.cfg.location >> 4 for wh in wheels.wheels if wh.cfg.driven]
+        if not driven:
+            return []
+        axle = min(driven)
+    return [wh for wh in wheels.wheels if wh.cfg.location >> 4 == axle]
+
+
+class WheelReference:
+    """The factor from a wheel-based reference to the vehicle's speed (1.0 where the
+    reference is not wheel-based)."""
+
+    def __init__(self, config: ServiceConfig, wheels: WheelSet) -> None:
+        self.wheels = reference_wheels(config, wheels)
+        self.factor = 1.0
+        #: the reference wheels' model slip at the config's load (nan: none now)
+        self.slip = math.nan
+        #: the true load over the config's, learnt from the slip (1.0 until learnt)
+        self.load = 1.0
+        self._prm = [wh.prm.copy() for wh in self.wheels]  # at the learnt load
+        self._reg = np.zeros(5)  # forgetting sums: weight, x, y, xx, xy
+        self._reg_s = 0.0
+        ref = {wh.index for wh in self.wheels}
+        self._groups = ([wh.index for wh in wheels.wheels if wh.index in ref],
+                        [wh.index for wh in wheels.wheels if not wh.cfg.driven])
+
+    def learn(self, errors: Sequence[float], a_r: Sequence[float],
+              calibrated: Sequence[bool], dt: float) -> bool:
+        """One sample of every wheel's relative pressure error (nan: none) for
+        :meth:`learn_load`: the reference wheels' mean radius error (a_R times it) minus the
+        free wheels', those calibrated. Returns True when the learnt load changed."""
+        ref, free = ([a_r[i] * errors[i] for i in g if errors[i] == errors[i] and calibrated[i]]
+                     for g in self._groups)
+        if not (ref and free):
+            return False
+        return self.learn_load(float(np.mean(ref)) - float(np.mean(free)), dt)
+
+    def learn_load(self, y: float, dt: float) -> bool:
+        """One sample of the relative radius of the reference wheels over the free wheels'
+        ``y`` (their estimates' mean relative errors times a_R): its slope on the model's
+        slip at the config's load is ``1 - F_z,config / F_z,true``, whatever the load used
+        so far (docs/architecture.md). Returns True when the learnt load changed."""
+        x = self.slip
+        if not (self.wheels and math.isfinite(x) and math.isfinite(y)):
+            return False
+        a = dt / LOAD_TAU_S
+        self._reg = self._reg * (1.0 - a) + a * np.array([1.0, x, y, x * x, x * y])
+        self._reg_s += dt
+        w, sx, sy, sxx, sxy = self._reg
+        var = sxx / w - (sx / w) ** 2
+        if self._reg_s < LOAD_MIN_S or not var >= LOAD_MIN_SLIP_SD ** 2:
+            return False
+        b = (sxy / w - sx * sy / w / w) / var
+        load = min(max(1.0 / (1.0 - b), LOAD_BOUNDS[0]), LOAD_BOUNDS[1]) if b < 1.0 \
+            else LOAD_BOUNDS[1]
+        self.load = load
+        for prm, wh in zip(self._prm, self.wheels):
+            prm[I_FZ] = wh.prm[I_FZ] * load
+        return True
+
+    def update(self, v_mps: float, warm_bar: list[float] | None = None) -> float:
+        """The factor at vehicle speed ``v_mps`` (the reference already scaled), from the
+        reference wheels' current estimator states; the last one where none is usable.
+        ``warm_bar``: per reference wheel, (its reference pressure at the thermal model's
+        temperature, its cold reference) [bar]: the radius its warming adds, fed forward
+        (else left to the calibration's common tracking, which lags a warming tire by its
+        time constant: 0.5-0.8 % of pressure on the real drives)."""
+        if not self.wheels:
+            return 1.0
+        total, n, slips = 0.0, 0, 0.0
+        for k, (wh, prm) in enumerate(zip(self.wheels, self._prm)):
+            if not wh.started:
+                continue
+            x = wh.est.state
+            temp, p, omega = float(x[TEMPERATURE]), float(x[PRESSURE]), float(x[1])
+            if not (math.isfinite(temp) and math.isfinite(p) and omega > 0.0):
+                continue
+            u = wh.est.input_torque() if wh.cfg.driven else math.nan
+            lam = 0.0
+            lam_cfg = 0.0
+            if wh.cfg.driven and not math.isfinite(u):
+                lam = math.nan  # the torque not known now: no factor from this wheel
+            else:
+                tires = 2.0 if wh.cfg.dual else 1.0
+                lam = float(free_slip(temp, p, v_mps, omega, prm, u, tires))
+                lam_cfg = lam if self.load == 1.0 else \
+                    float(free_slip(temp, p, v_mps, omega, wh.prm, u, tires))
+            if not abs(lam) <= SLIP_MAX:
+                continue
+            slips += lam_cfg
+            warm, cold = warm_bar[k] if warm_bar is not None else (p, p)
+            if not (math.isfinite(warm) and math.isfinite(cold)):
+                warm = cold = p
+            grow = effective_radius(warm, v_mps, wh.prm) / effective_radius(cold, 0.0, wh.prm)
+            total += grow * (1.0 - lam)
+            n += 1
+        self.slip = slips / n if n else math.nan
+        if n:
+            self.factor = total / n
+        return self.factor
