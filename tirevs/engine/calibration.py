@@ -229,11 +229,11 @@ class Calibration:
         self._a_r_common = float(np.median(self.a_r))
         self._t_amb = config.estimator.ambient_temperature_degc
         self.gate = ResetGate(self.config, inputs, wheels)
-        self.cal = [WheelCalibration(wh.monitor.reference_kpa, wh.est.params.to_array())
+        self.cal = [WheelCalibration(wh.monitor.reference_kpa, wh.prm.copy())
                     for wh in wheels.wheels]
         self.common_scale = 1.0
         #: a wheel-based reference's own slip and speed growth (1.0: not wheel-based)
-        self.reference = WheelReference(config, wheels)
+        self.reference = WheelReference(config, wheels, [c.prm for c in self.cal])
         self._ref = 1.0
         self._abs = _AbsoluteRatio()
         self._next_s = -math.inf

@@ -24,7 +24,7 @@ import numpy as np
 from tirevs.config import DRIVEN_RADIUS, ServiceConfig
 from tirevs.estimators.base import PRESSURE, TEMPERATURE
 from tirevs.estimators.freeroll import free_slip
-from tirevs.model import I_FZ, effective_radius
+from tirevs.model import effective_radius
 
 if TYPE_CHECKING:  # tirevs.engine.gating imports this module, and wheels imports gating
     from tirevs.engine.wheels import Wheel, WheelSet
@@ -76,14 +76,17 @@ class WheelReference:
     """The factor from a wheel-based reference to the vehicle's speed (1.0 where the
     reference is not wheel-based)."""
 
-    def __init__(self, config: ServiceConfig, wheels: WheelSet) -> None:
+    def __init__(self, config: ServiceConfig, wheels: WheelSet,
+                 prm_at_load: Sequence[np.ndarray]) -> None:
         self.wheels = reference_wheels(config, wheels)
         self.factor = 1.0
         #: the reference wheels' model slip at the config's load (nan: none now)
         self.slip = math.nan
         #: the true load over the config's, learnt from the slip (1.0 until learnt)
         self.load = 1.0
-        self._prm = [wh.prm.copy() for wh in self.wheels]  # at the learnt load
+        #: its wheels' model parameters at the learnt load: the calibration's (by wheel
+        #: index), which puts :attr:`load` into every wheel's when it changes
+        self._prm = [prm_at_load[wh.index] for wh in self.wheels]
         self._reg = np.zeros(5)  # forgetting sums: weight, x, y, xx, xy
         self._reg_s = 0.0
         ref = {wh.index for wh in self.wheels}
@@ -120,8 +123,6 @@ class WheelReference:
         load = min(max(1.0 / (1.0 - b), LOAD_BOUNDS[0]), LOAD_BOUNDS[1]) if b < 1.0 \
             else LOAD_BOUNDS[1]
         self.load = load
-        for prm, wh in zip(self._prm, self.wheels):
-            prm[I_FZ] = wh.prm[I_FZ] * load
         return True
 
     def update(self, v_mps: float, warm_bar: list[float] | None = None) -> float:

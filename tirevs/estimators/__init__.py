@@ -45,8 +45,9 @@ from tirevs.estimators.smo import CorrectedSlidingModeObserver, SlidingModeObser
 from tirevs.model import ModelParams
 
 __all__ = ["ALL_ESTIMATORS", "ESTIMATORS", "EkfGains", "EkfMassGains", "Estimator",
-           "EstimatorResult", "ExtendedKalmanFilter", "MassLearningEkf", "FreeRollGains", "FreeRollingEstimator", "InitialGuess",
-           "SlidingModeObserver", "CorrectedSlidingModeObserver", "SmoGains", "make_estimator"]
+           "EstimatorResult", "ExtendedKalmanFilter", "MassLearningEkf", "FreeRollGains",
+           "FreeRollingEstimator", "InitialGuess", "SlidingModeObserver",
+           "CorrectedSlidingModeObserver", "SmoGains", "make_estimator"]
 
 ESTIMATORS: dict[str, type[Estimator]] = {
     "literal": SlidingModeObserver,

@@ -285,6 +285,15 @@ class EkfGains:
         return pack_gains(self, GAIN, t_ambient_degc)
 
 
+def initial_variances(g: EkfGains, sd_temperature_degc: float | None,
+                      sd_pressure_bar: float | None) -> list[float]:
+    """The initial variances of ``[v, omega, T, P]``: the gains' prior, the temperature's
+    and pressure's replaced by those given (a resumed checkpoint's)."""
+    sd_t = sd_temperature_degc if sd_temperature_degc else g.sd0_temperature_degc
+    sd_p = sd_pressure_bar if sd_pressure_bar else g.sd0_pressure_bar
+    return [g.sd0_v_mps ** 2, g.sd0_omega_radps ** 2, sd_t ** 2, sd_p ** 2]
+
+
 class ExtendedKalmanFilter(Estimator):
     """Extended Kalman filter on the model (14) (``ekf``)."""
 
@@ -297,9 +306,7 @@ class ExtendedKalmanFilter(Estimator):
               sd_pressure_bar: float | None = None) -> None:
         super().reset(initial)
         g = self.gains
-        sd_t = sd_temperature_degc if sd_temperature_degc else g.sd0_temperature_degc
-        sd_p = sd_pressure_bar if sd_pressure_bar else g.sd0_pressure_bar
-        cov = np.diag([g.sd0_v_mps ** 2, g.sd0_omega_radps ** 2, sd_t ** 2, sd_p ** 2])
+        cov = np.diag(initial_variances(g, sd_temperature_degc, sd_pressure_bar))
         self._s[STATE.cov:STATE.cov + 16] = cov.ravel()
         self._s[STATE.jump_last] = -1e9
         self._s[STATE.t_omega] = -1e9

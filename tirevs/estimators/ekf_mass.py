@@ -22,10 +22,11 @@ from tirevs.estimators.base import (
     gain_layout,
     hold_measurements,
     layout,
+    make_batch,
     model_derivatives,
     pack_gains,
 )
-from tirevs.estimators.ekf import EkfGains, noise_variance
+from tirevs.estimators.ekf import EkfGains, initial_variances, noise_variance
 from tirevs.model import FASTMATH, I_FZ, I_J, I_M, N_PARAMS
 
 #: the gains vector (:meth:`EkfMassGains.as_array`), by :class:`EkfMassGains` field name
@@ -289,11 +290,8 @@ def _batch(s, prm, g, t, vm, wm, um, out):
         out[5, k] = s[_M_VAR]
 
 
-def _batch4(s, prm, g, t, vm, wm, um, out):
-    """The base class's batch (x into ``out``, 4 x N), through :func:`_batch`."""
-    full = np.empty((6, t.shape[0]))
-    _batch(s, prm, g, t, vm, wm, um, full)
-    out[:, :] = full[:4]
+#: the base class's batch (x into ``out``, 4 x N)
+_batch4 = make_batch(ekf_mass_step)
 
 
 @dataclass(frozen=True, slots=True)
@@ -342,9 +340,7 @@ class MassLearningEkf(Estimator):
               sd_pressure_bar: float | None = None) -> None:
         super().reset(initial)
         g = self.gains
-        sd_t = sd_temperature_degc if sd_temperature_degc else g.sd0_temperature_degc
-        sd_p = sd_pressure_bar if sd_pressure_bar else g.sd0_pressure_bar
-        cov = np.diag([g.sd0_v_mps ** 2, g.sd0_omega_radps ** 2, sd_t ** 2, sd_p ** 2,
+        cov = np.diag([*initial_variances(g, sd_temperature_degc, sd_pressure_bar),
                        g.sd0_mass ** 2])
         s = self._s
         s[STATE.xa:STATE.xa + 4] = s[HEAD.x:HEAD.x + 4]

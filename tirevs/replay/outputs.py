@@ -3,6 +3,7 @@ estimates CSV (:data:`CSV_COLUMNS`, :func:`csv_row`)."""
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from collections import Counter
@@ -67,9 +68,9 @@ def csv_row(r: WheelReport, stamp: str | None = None) -> str:
     if stamp is None:
         stamp = f"{r.t_s:.6f}"
     e = r.estimate
-    name = _NAME_TEXT.get(r.name) or _name_text(r.name)
-    reason = _REASON_TEXT.get(r.reason) or _csv_text(r.reason)
-    level = _LEVEL_TEXT.get(r.warning) or _level_text(r.warning)
+    name = _cell(r.name)
+    reason = _cell(r.reason)
+    level = _level_text(r.warning)
     if not r.valid:
         return (f"{stamp},{name},{r.location},0,{reason},,,,,{level},"
                 f"{r.warning},,{r.quality},,,{_not_valid_text(r.reason)}\n")
@@ -95,51 +96,28 @@ def csv_row(r: WheelReport, stamp: str | None = None) -> str:
 
 #: the availability columns of the common case, every quantity published
 _ALL_OK_TEXT = "1,1,1,1,ok,ok,ok,ok"
-#: the availability and reason columns of each combination seen (at most the reasons'
-#: combinations: bounded)
-_QUANTITIES_TEXT: dict[Quantities, str] = {}
 
 
+# The texts below are cached per value seen (few: the wheels' names, the reasons, the levels,
+# the reasons' combinations): a row takes them once each.
+
+@functools.cache
 def _quantities(q: Quantities) -> str:
     """The availability and reason columns of a row."""
-    if q is ALL_OK:
-        return _ALL_OK_TEXT
-    text = _QUANTITIES_TEXT.get(q)
-    if text is None:
-        flags = ",".join("1" if r == "ok" else "0" for r in q)
-        text = _QUANTITIES_TEXT[q] = flags + "," + ",".join(_csv_text(r) for r in q)
-    return text
+    return ",".join("1" if r == "ok" else "0" for r in q) + "," + ",".join(
+        _cell(r) for r in q)
 
 
-#: the wheel column of each wheel's name seen
-_NAME_TEXT: dict[str, str] = {}
-
-
-def _name_text(name: str) -> str:
-    text = _NAME_TEXT[name] = _csv_text(name)
-    return text
-
-
-#: the warning column of each level seen (level_name: one call less per row)
-_LEVEL_TEXT: dict[int, str] = {}
-
-
+@functools.cache
 def _level_text(level: int) -> str:
-    text = _LEVEL_TEXT.get(level)
-    if text is None:
-        text = _LEVEL_TEXT[level] = level_name(level)
-    return text
+    """The warning column of a level."""
+    return level_name(level)
 
 
-#: the availability and reason columns of a row not valid, by its reason
-_NOT_VALID_TEXT: dict[Reason, str] = {}
-
-
+@functools.cache
 def _not_valid_text(reason: Reason) -> str:
-    text = _NOT_VALID_TEXT.get(reason)
-    if text is None:
-        text = _NOT_VALID_TEXT[reason] = _quantities(Quantities.all(reason))
-    return text
+    """The availability and reason columns of a row not valid for ``reason``."""
+    return _quantities(Quantities.all(reason))
 
 
 def _csv_text(s: str) -> str:
@@ -148,6 +126,5 @@ def _csv_text(s: str) -> str:
     return s
 
 
-
-#: the text of each reason in the CSV
-_REASON_TEXT: dict[str, str] = {reason: _csv_text(reason) for reason in Reason}
+#: a text column (a wheel's name, a reason) as the CSV has it
+_cell = functools.cache(_csv_text)

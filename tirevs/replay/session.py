@@ -9,6 +9,7 @@ the daemon's receive timeout) is described in docs/architecture.md (replay).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from collections import Counter
@@ -288,13 +289,10 @@ class LogReplay:
         t_out = out[0].t_s
         stamp = f"{t_out:.6f}"  # the frames of a poll share their time (and the reports)
         lines = []
-        head = f"({stamp}) {channel} "
         for f in out:
-            if f.t_s is t_out:  # format_candump_line's extended data frame, stamp shared
-                lines.append(f"{head}{f.arbitration_id:08X}#{f.data.hex().upper()}\n")
-            else:
-                lines.append(format_candump_line(f.t_s, f.arbitration_id, f.data, True,
-                                                 channel=channel))
+            lines.append(format_candump_line(f.t_s, f.arbitration_id, f.data, True,
+                                             channel=channel,
+                                             stamp=stamp if f.t_s is t_out else None))
             kind = f.kind
             sent[kind] += 1
             if kind == "estimate":
@@ -312,8 +310,7 @@ class LogReplay:
                     if q is ALL_OK:
                         all_ok += 1
                     else:
-                        ok = _OK_INDICES.get(q)
-                        for i in ok if ok is not None else _ok_indices(q):
+                        for i in _ok_indices(q):
                             available[i] += 1
             if all_ok:
                 for i in range(len(available)):
@@ -408,13 +405,10 @@ class LogReplay:
             gates=self.engine.gate_summary())
 
 
-#: the indices of the quantities available, by the Quantities seen
-_OK_INDICES: dict[tuple, tuple[int, ...]] = {}
-
-
+@functools.cache
 def _ok_indices(q: tuple) -> tuple[int, ...]:
-    found = _OK_INDICES[q] = tuple(i for i, reason in enumerate(q) if reason is _OK)
-    return found
+    """The indices of the quantities available in ``q`` (per combination seen)."""
+    return tuple(i for i, reason in enumerate(q) if reason is _OK)
 
 
 def _unopened(text: str) -> object:

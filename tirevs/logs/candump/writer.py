@@ -33,14 +33,18 @@ def _line(stamp: str, channel: str, arbitration_id: int, data: bytes, is_extende
 
 def format_candump_line(t_s: float, arbitration_id: int, data: bytes, is_extended: bool = True,
                         is_remote: bool = False, is_error: bool = False, is_fd: bool = False,
-                        channel: str = "can0", fd_flags: int = 0) -> str:
+                        channel: str = "can0", fd_flags: int = 0,
+                        stamp: str | None = None) -> str:
     """One ``candump -L`` line (with newline) of a frame stamped ``t_s`` [s, epoch].
 
     Error frames get ``CAN_ERR_FLAG`` in the identifier; CAN FD frames ``##<flags>``.
+    ``stamp``: ``t_s`` formatted already (``f"{t_s:.6f}"``: frames of one instant share it).
     """
+    if stamp is None:
+        stamp = f"{t_s:.6f}"
     if is_extended and not (is_remote or is_error or is_fd):  # the common frame, at once
-        return f"({t_s:.6f}) {channel} {arbitration_id:08X}#{data.hex().upper()}\n"
-    return _line(f"{t_s:.6f}", channel, arbitration_id, data, is_extended, is_remote,
+        return f"({stamp}) {channel} {arbitration_id:08X}#{data.hex().upper()}\n"
+    return _line(stamp, channel, arbitration_id, data, is_extended, is_remote,
                  is_error, is_fd, fd_flags)
 
 
