@@ -211,3 +211,22 @@ def test_the_drive_axles_load_is_learnt_from_its_slip(hilly_heavy, monkeypatch):
     config_load = _mean_error(engine, hilly_heavy, 300.0)
     assert engine.calibration.reference.load == 1.0
     assert abs(learnt) < abs(config_load), (learnt, config_load)
+
+
+def test_the_load_is_learnt_while_the_wheels_learn_and_drives_their_slip(hilly_heavy):
+    """The load needs no calibrated wheel (a real drive takes 1000-1700 s to calibrate, the
+    thermal model at the config's load all that time): with learning longer than the drive
+    it is learnt all the same, from the radius mismatch the learning loop has not yet
+    taken; and it goes into the driven wheels' slip (their estimators' F_z), the regression
+    still finding the true load (not the part left over after it)."""
+    from tirevs.model import I_FZ
+    cfg = _config()
+    engine = Engine(dataclasses.replace(cfg, calibration=dataclasses.replace(
+        cfg.calibration, learn_time_s=1000.0)))
+    _errors(engine, *hilly_heavy)
+    cal = engine.calibration
+    assert not any(c.calibrated for c in cal.cal)
+    assert abs(cal.reference.load - 1.3) < 0.1, cal.reference.load
+    for wh in engine.wheels.wheels:
+        assert engine.wheels.bank.params[wh.index, I_FZ] == pytest.approx(
+            wh.prm[I_FZ] * cal.reference.load)

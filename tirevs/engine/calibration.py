@@ -27,7 +27,7 @@ from tirevs.config import CalibrationConfig, ServiceConfig
 from tirevs.engine.admission import Admission
 from tirevs.engine.checkpoint import WheelCheckpoint
 from tirevs.engine.gates import Gate
-from tirevs.engine.reference import WheelReference
+from tirevs.engine.reference import AbsoluteRatio, WheelReference
 from tirevs.engine.report import Reason
 from tirevs.engine.warning import NO_WARNING, UNDER
 from tirevs.engine.wheels import Wheel, WheelSet
@@ -57,8 +57,6 @@ SETTLE_S = 60.0
 #: the relative pressure error the learning loop acts on is clipped to this (an estimator
 #: pinned at its pressure bound says only "too high" or "too low")
 ERROR_CLIP = 0.5
-#: the absolute reference's samples (in the window) its learnt ratio needs
-ABS_MIN_SAMPLES = 30
 #: a reference over the absolute speed outside these is a glitch, not a scale (a wheel-based
 #: reference is 1-3 % off, a GNSS fix that jumps is far more)
 ABS_RATIO_BOUNDS = (0.8, 1.25)
@@ -162,7 +160,7 @@ class WheelCalibration:
 
     __slots__ = ("calibrated", "learned_s", "v_scale", "reference_kpa", "calibrated_at_s",
                  "seed_sum", "seed_n", "seeded", "deviation", "t_base", "heat", "prm",
-                 "settle_until_s", "diverged_seen_s")
+                 "settle_until_s", "diverged_seen_s", "seed_scale")
 
     def __init__(self, reference_kpa: float, prm: np.ndarray) -> None:
         self.prm = prm  # the wheel's model parameters (eqs. (10)-(12))
@@ -184,6 +182,7 @@ class WheelCalibration:
         self.seed_sum = 0.0
         self.seed_n = 0
         self.seeded = False
+        self.seed_scale = math.nan  # the scale when seeded or restored (nan: neither)
         self.deviation: dict[str, float | None] = {}
 
     @property
@@ -195,8 +194,14 @@ class WheelCalibration:
     def temperature_degc(self, value: float) -> None:
         self.t_base = value - self.prm[I_FZ] * self.heat
 
+    def radius_mismatch(self, error: float, a_r: float) -> float:
+        """The relative radius its relative pressure ``error`` stands for (a_R times it) at
+        its seed's scale (nan: not seeded): the part its learning loop has taken put back."""
+        return a_r * error - math.log(self.v_scale / self.seed_scale)
+
     def restart(self) -> None:
         """Learn again (a reset), from the scale learnt so far."""
+        self.seed_scale = math.nan
         self.calibrated = False
         self.learned_s = 0.0
         self.calibrated_at_s = math.nan
@@ -235,7 +240,7 @@ class Calibration:
         #: a wheel-based reference's own slip and speed growth (1.0: not wheel-based)
         self.reference = WheelReference(config, wheels, [c.prm for c in self.cal])
         self._ref = 1.0
-        self._abs = _AbsoluteRatio()
+        self._abs = AbsoluteRatio()
         self._next_s = -math.inf
         self._last_t = math.nan
         self._last_v = math.nan
@@ -258,7 +263,7 @@ class Calibration:
         for c in self.cal:
             c.v_scale *= self.common_scale
         self.common_scale = 1.0
-        self._abs = _AbsoluteRatio()
+        self._abs = AbsoluteRatio()
         for wh, c in zip(self.wheels.wheels, self.cal):
             if wh.cfg.location in refs:
                 c.reference_kpa = wh.monitor.reference_kpa = float(refs[wh.cfg.location])
@@ -332,11 +337,14 @@ class Calibration:
         common = [e for e, c in zip(errors, self.cal) if c.calibrated and e == e]
         if in_window:
             self._track(common, dt)
-            # the load learnt from the slip into every wheel's thermal model (11) (the
-            # payload taken to load every axle alike: the simulator's payload_factor)
-            if self.reference.learn(errors, self.a_r, [c.calibrated for c in self.cal], dt):
+            # the load learnt from the slip, from the seeding on, into every wheel's thermal
+            # model (11) and slip (docs/architecture.md "The load, learnt from the slip")
+            if self.reference.learn([
+                    c.radius_mismatch(e, a) if t_s >= c.settle_until_s
+                    else math.nan for e, a, c in zip(errors, self.a_r, self.cal)], dt):
                 for wh, c in zip(self.wheels.wheels, self.cal):
                     c.prm[I_FZ] = wh.prm[I_FZ] * self.reference.load
+                self.wheels.set_load(self.reference.load)
         self._warning_offsets(common)
         self._deviations(errors)
         self._apply()
@@ -404,7 +412,7 @@ class Calibration:
         c.seed_n += 1
         c.learned_s += dt
         if c.learned_s >= SEED_S:
-            c.v_scale = c.seed_sum / c.seed_n
+            c.v_scale = c.seed_scale = c.seed_sum / c.seed_n
             c.seeded = True
             self._restart_wheel(wh, c)  # from the reference, with the seeded scale
 
@@ -539,7 +547,7 @@ class Calibration:
             if ck is None or not ck.calibrated or not 0.5 < ck.v_scale < 2.0:
                 continue
             c.calibrated = True
-            c.v_scale = ck.v_scale
+            c.v_scale = c.seed_scale = ck.v_scale
             c.learned_s = self.config.learn_time_s
             c.calibrated_at_s = ck.calibrated_at_s
             if ck.reference_kpa > 0:
@@ -551,37 +559,6 @@ class Calibration:
             n += 1
         self._apply()
         return n
-
-
-class _AbsoluteRatio:
-    """The speed reference over the absolute one: its mean while the wheels learn, then
-    low-passed; their quotient is the common scale."""
-
-    def __init__(self) -> None:
-        self.sum = 0.0
-        self.n = 0
-        self.learned = math.nan
-        self.now = math.nan
-        self.t = math.nan
-
-    def add(self, t_s: float, ratio: float, calibrated: bool, tau_s: float) -> None:
-        if self.learned != self.learned:
-            self.sum += ratio
-            self.n += 1
-            if calibrated and self.n >= ABS_MIN_SAMPLES:
-                self.learned = self.now = self.sum / self.n
-        else:
-            dt = min(max(t_s - self.t, 0.0), 10.0)
-            self.now += dt / (tau_s + dt) * (ratio - self.now)
-        self.t = t_s
-
-    def restore(self, learned: float, common_scale: float) -> None:
-        self.learned = learned
-        self.now = learned / common_scale
-
-    def scale(self) -> float:
-        """The common scale (nan: not learnt yet)."""
-        return self.learned / self.now
 
 
 def _axles_and_sides(locations: Sequence[int]) -> tuple[list[int], list[int]]:

@@ -11,6 +11,7 @@ lambda)`` of the reference's wheels, from their own estimators (pressure, temper
 wheel torque) and model parameters, by which the calibration multiplies the reference so
 that every wheel sees the vehicle's speed; the scale the calibration learns absorbs its
 constant part. docs/architecture.md "The wheel-based reference" has the numbers.
+:class:`AbsoluteRatio` relates the reference to an absolute speed (GNSS) where there is one.
 """
 
 from __future__ import annotations
@@ -42,6 +43,8 @@ LOAD_TAU_S = 1200.0
 #: 2-4 % moves the drive slip by 0.5-1 %; a flat cruise by under 0.1 %) over this long [s]
 LOAD_MIN_SLIP_SD = 1.5e-3
 LOAD_MIN_S = 60.0
+#: the absolute reference's samples (in the window) its learnt ratio needs
+ABS_MIN_SAMPLES = 30
 #: the load ratio is held within these (a truck's mass varies up to 4x between empty and
 #: loaded, ../shared/ITPMS.md; the config's loads are taken to be within this of the truth)
 LOAD_BOUNDS = (0.6, 1.8)
@@ -93,12 +96,11 @@ class WheelReference:
         self._groups = ([wh.index for wh in wheels.wheels if wh.index in ref],
                         [wh.index for wh in wheels.wheels if not wh.cfg.driven])
 
-    def learn(self, errors: Sequence[float], a_r: Sequence[float],
-              calibrated: Sequence[bool], dt: float) -> bool:
-        """One sample of every wheel's relative pressure error (nan: none) for
-        :meth:`learn_load`: the reference wheels' mean radius error (a_R times it) minus the
-        free wheels', those calibrated. Returns True when the learnt load changed."""
-        ref, free = ([a_r[i] * errors[i] for i in g if errors[i] == errors[i] and calibrated[i]]
+    def learn(self, mismatch: Sequence[float], dt: float) -> bool:
+        """One sample of every wheel's relative radius mismatch (nan: none; its calibration's
+        ``radius_mismatch``) for :meth:`learn_load`: the reference wheels' mean minus the
+        free wheels'. Returns True when the learnt load changed."""
+        ref, free = ([mismatch[i] for i in g if mismatch[i] == mismatch[i]]
                      for g in self._groups)
         if not (ref and free):
             return False
@@ -112,6 +114,9 @@ class WheelReference:
         x = self.slip
         if not (self.wheels and math.isfinite(x) and math.isfinite(y)):
             return False
+        # the driven wheels' estimators slip at the load learnt so far (WheelSet.set_load):
+        # their part of y is x / load, not x (docs/architecture.md)
+        y += x * (1.0 - 1.0 / self.load)
         a = dt / LOAD_TAU_S
         self._reg = self._reg * (1.0 - a) + a * np.array([1.0, x, y, x * x, x * y])
         self._reg_s += dt
@@ -165,3 +170,34 @@ class WheelReference:
         if n:
             self.factor = total / n
         return self.factor
+
+
+class AbsoluteRatio:
+    """The speed reference over an absolute one (GNSS): its mean while the wheels learn,
+    then low-passed; their quotient is the calibration's common scale."""
+
+    def __init__(self) -> None:
+        self.sum = 0.0
+        self.n = 0
+        self.learned = math.nan
+        self.now = math.nan
+        self.t = math.nan
+
+    def add(self, t_s: float, ratio: float, calibrated: bool, tau_s: float) -> None:
+        if self.learned != self.learned:
+            self.sum += ratio
+            self.n += 1
+            if calibrated and self.n >= ABS_MIN_SAMPLES:
+                self.learned = self.now = self.sum / self.n
+        else:
+            dt = min(max(t_s - self.t, 0.0), 10.0)
+            self.now += dt / (tau_s + dt) * (ratio - self.now)
+        self.t = t_s
+
+    def restore(self, learned: float, common_scale: float) -> None:
+        self.learned = learned
+        self.now = learned / common_scale
+
+    def scale(self) -> float:
+        """The common scale (nan: not learnt yet)."""
+        return self.learned / self.now

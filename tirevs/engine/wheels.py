@@ -27,6 +27,7 @@ from tirevs.estimators import Estimator, InitialGuess, make_estimator
 from tirevs.estimators.base import T_BOUNDS_DEGC
 from tirevs.estimators.freeroll import EBC2_STEP_MPS
 from tirevs.j1939.ids import INPUT_PGNS, PGN_EEC1, PGN_ETC2
+from tirevs.model import I_FZ
 from tirevs.ratelimit import RateLimitedLog
 
 log = logging.getLogger("tirevs.engine.engine")
@@ -105,6 +106,16 @@ class WheelSet:
         self._held_until = clock["held_until"]
         self._log_reset = [RateLimitedLog(log, logging.WARNING, EVENT_LOG_PERIOD_S)
                            for _ in self.wheels]
+
+    def set_load(self, load: float) -> None:
+        """Put a learnt load, ``load`` times each wheel's configured one, into the radius
+        estimators' parameters (their rows of the bank, and theirs for the Python path):
+        a driven wheel's slip from its torque, eq. (1)-(2) and (8), goes with 1 / F_z
+        (tirevs.engine.reference learns it)."""
+        for wh in self.wheels:
+            if wh.est.name == "freeroll":
+                self.bank.params[wh.index, I_FZ] = wh.est.kernel()[2][I_FZ] = \
+                    wh.prm[I_FZ] * load
 
     def apply(self, t_s: float) -> None:
         """Apply the measurements in ``bank.meas`` (rows v, omega, u; nan = not in this
