@@ -182,7 +182,8 @@ def test_the_reference_tires_warming_is_fed_forward(drives, monkeypatch):
     from tirevs.engine.reference import WheelReference
     fed = _mean_error(Engine(_config()), drives[0], 200.0)
     plain = WheelReference.update
-    monkeypatch.setattr(WheelReference, "update", lambda self, v, warm=None: plain(self, v))
+    monkeypatch.setattr(WheelReference, "update", lambda self, v, warm, torque: plain(
+        self, v, [(cold, cold, temp) for _, cold, temp in warm], torque))
     lagged = _mean_error(Engine(_config()), drives[0], 200.0)
     assert abs(fed) < 0.5 * abs(lagged), (fed, lagged)
 
@@ -230,3 +231,31 @@ def test_the_load_is_learnt_while_the_wheels_learn_and_drives_their_slip(hilly_h
     for wh in engine.wheels.wheels:
         assert engine.wheels.bank.params[wh.index, I_FZ] == pytest.approx(
             wh.prm[I_FZ] * cal.reference.load)
+
+
+def test_a_first_start_waits_for_the_seed_instead_of_diverging():
+    """No checkpoint, CCVS1 2.5 % off and a_R 0.015 (a real tire): started on the reference
+    as it comes, every estimator would read 2.5 % / 0.015 = 170 % of pressure, pin at its
+    bound and restart over and over (100-600 times per wheel before its seed). A wheel now
+    waits, "calibrating", for its seed (10 s of steady driving) and starts on the seeded
+    scale, the reference factor from its reference wheels' model at their warm reference."""
+    from tirevs.engine.report import Reason
+    sc = _scenario(60.0, brakes=BrakeApplications(), shifting=False, retarder=False)
+    sc = sc.with_changes(plant={**sc.plant, "radius_pressure_pct_per_pct": 0.015})
+    (t, arb, length, payload), _ = _drive(sc)
+    cfg = _config()
+    cfg = dataclasses.replace(cfg, wheels=tuple(dataclasses.replace(w, truck_overrides={
+        **w.truck_overrides, "radius_pressure_pct_per_pct": 0.015}) for w in cfg.wheels))
+    engine = Engine(cfg)
+    k, first = 0, None
+    while k < len(t):
+        k, why = engine.ingest(t, arb, length, payload, k, polls=True)
+        if why == Stop.POLL:
+            now = float(t[k - 1])
+            engine.poll(now)
+            if first is None and now >= float(t[0]) + 2.0:
+                first = {r.reason for r in engine.report(now)}
+    assert first == {Reason.CALIBRATING}, first
+    assert all(c.seeded for c in engine.calibration.cal)
+    assert all(wh.started for wh in engine.wheels.wheels)
+    assert engine.stats.resets == 0, engine.stats.resets

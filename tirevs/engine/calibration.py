@@ -314,8 +314,9 @@ class Calibration:
         self._last_v = v
         self._ref = self.reference.update(v * self.common_scale, [
             (self._warm_reference_kpa(wh, c, c.temperature_degc) / 100.0,
-             c.reference_kpa / 100.0)
-            for wh, c in ((w, self.cal[w.index]) for w in self.reference.wheels)])
+             c.reference_kpa / 100.0, c.temperature_degc)
+            for wh, c in ((w, self.cal[w.index]) for w in self.reference.wheels)],
+            inputs.wheel_torque())
         cfg = self.config
         in_window = cfg.speed_min_mps <= v <= cfg.speed_max_mps \
             and abs(self._accel) <= cfg.steady_accel_mps2
@@ -497,6 +498,7 @@ class Calibration:
         for wh, c in zip(self.wheels.wheels, self.cal):
             v_scale[wh.index] = self._scale(c) if self.enabled else 1.0
             self.wheels.calibrating[wh.index] = self.enabled and not c.calibrated
+            self.wheels.seeding[wh.index] = self.enabled and not (c.seeded or c.calibrated)
 
     # ------------------------------------------------------------------ status, persistence
     def status(self) -> dict[str, Any]:

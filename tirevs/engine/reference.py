@@ -130,24 +130,31 @@ class WheelReference:
         self.load = load
         return True
 
-    def update(self, v_mps: float, warm_bar: list[float] | None = None) -> float:
+    def update(self, v_mps: float, warm_bar: list[tuple[float, float, float]] | None = None,
+               torque: float = math.nan) -> float:
         """The factor at vehicle speed ``v_mps`` (the reference already scaled), from the
         reference wheels' current estimator states; the last one where none is usable.
         ``warm_bar``: per reference wheel, (its reference pressure at the thermal model's
-        temperature, its cold reference) [bar]: the radius its warming adds, fed forward
-        (else left to the calibration's common tracking, which lags a warming tire by its
-        time constant: 0.5-0.8 % of pressure on the real drives)."""
+        temperature, its cold reference [bar], that temperature [degC]): the radius its
+        warming adds, fed forward (else left to the calibration's common tracking, which lags
+        a warming tire by its time constant: 0.5-0.8 % of pressure on the real drives). A
+        wheel waiting for its seed (not started) counts at that pressure and temperature,
+        its wheel speed and the bus's wheel torque ``torque`` [N m]."""
         if not self.wheels:
             return 1.0
         total, n, slips = 0.0, 0, 0.0
         for k, (wh, prm) in enumerate(zip(self.wheels, self._prm)):
-            if not wh.started:
+            if wh.started:
+                x = wh.est.state
+                temp, p, omega = float(x[TEMPERATURE]), float(x[PRESSURE]), float(x[1])
+                u = wh.est.input_torque() if wh.cfg.driven else math.nan
+            elif warm_bar is not None:
+                p, _, temp = warm_bar[k]
+                omega, u = wh.omega, torque if wh.cfg.driven else math.nan
+            else:
                 continue
-            x = wh.est.state
-            temp, p, omega = float(x[TEMPERATURE]), float(x[PRESSURE]), float(x[1])
             if not (math.isfinite(temp) and math.isfinite(p) and omega > 0.0):
                 continue
-            u = wh.est.input_torque() if wh.cfg.driven else math.nan
             lam = 0.0
             lam_cfg = 0.0
             if wh.cfg.driven and not math.isfinite(u):
@@ -160,7 +167,7 @@ class WheelReference:
             if not abs(lam) <= SLIP_MAX:
                 continue
             slips += lam_cfg
-            warm, cold = warm_bar[k] if warm_bar is not None else (p, p)
+            warm, cold = warm_bar[k][:2] if warm_bar is not None else (p, p)
             if not (math.isfinite(warm) and math.isfinite(cold)):
                 warm = cold = p
             grow = effective_radius(warm, v_mps, wh.prm) / effective_radius(cold, 0.0, wh.prm)

@@ -92,6 +92,10 @@ class WheelSet:
         self.waiting: list[Wheel] = list(self.wheels)  # not started yet (or again)
         #: per wheel: learning its calibration (set by tirevs.engine.calibration)
         self.calibrating = [False] * len(self.wheels)
+        #: per wheel: its calibration has no scale yet, it starts once seeded (set by
+        #: tirevs.engine.calibration: started on a reference 2-3 % off, an estimator at
+        #: a_R 0.015 diverges and restarts over and over until then)
+        self.seeding = [False] * len(self.wheels)
         #: per wheel: what the warning monitor takes off the pressure estimate [kPa]: the
         #: common mode the wheels show together (set by the calibration's relative
         #: comparison; a loss no other wheel shares stays whole)
@@ -127,7 +131,8 @@ class WheelSet:
         if t_s < self._held_until[0]:  # a gate holds some wheel (tirevs.engine.gates)
             self.stats.count("samples", kernel.hold_rows(*self.bank, *self.inputs.state, t_s))
         if waiting:
-            started = [wh for wh in waiting if self._start(wh, t_s)]
+            started = [wh for wh in waiting
+                       if not self.seeding[wh.index] and self._start(wh, t_s)]
             for wh in started:
                 waiting.remove(wh)
                 active[wh.index] = False  # it has had this frame's measurements
@@ -201,7 +206,7 @@ class WheelSet:
         if not wh.started:
             if wh.cfg.driven and not self.inputs.clock["k_torque"] > 0.0:
                 return Reason.NO_REFERENCE_TORQUE  # nan until EC1 (none configured)
-            return Reason.WAITING
+            return Reason.CALIBRATING if self.seeding[wh.index] else Reason.WAITING
         stale = self.inputs.stale_s
         if now - self._t_omega[wh.index] > stale[wh.speed_pgn]:
             return Reason.WHEEL_SPEED_STALE
