@@ -176,10 +176,10 @@ class WheelSet:
         """Start a wheel's estimator from the first complete set of inputs: the measured
         speeds, and a checkpoint's temperature and pressure or else the ambient temperature
         and the reference pressure."""
-        v = self.inputs.input("v") * float(wh.route["v_scale"])
-        u = self.inputs.wheel_torque() if wh.cfg.driven else NAN  # none on a free wheel
-        if not (v == v and wh.omega == wh.omega and (u == u or not wh.cfg.driven)):
+        inputs = self._inputs(wh)
+        if inputs is None:
             return False
+        v, u = inputs
         ck = wh.resume
         wh.resume = None  # a checkpoint seeds one start only, not a reset after divergence
         if ck is not None:
@@ -199,6 +199,15 @@ class WheelSet:
         self.stats.count("samples")
         return True
 
+    def _inputs(self, wh: Wheel) -> tuple[float, float] | None:
+        """A wheel's speed reference and wheel torque now (nan on a free wheel, which has
+        none), or None while they or its wheel speed are not all there."""
+        v = self.inputs.input("v") * float(wh.route["v_scale"])
+        u = self.inputs.wheel_torque() if wh.cfg.driven else NAN
+        if not (v == v and wh.omega == wh.omega and (u == u or not wh.cfg.driven)):
+            return None
+        return v, u
+
     def reason(self, wh: Wheel, now: float) -> Reason:
         """Why the wheel's estimate is (not) valid at bus time ``now``."""
         if now - wh.diverged_at < 1.0:
@@ -206,7 +215,8 @@ class WheelSet:
         if not wh.started:
             if wh.cfg.driven and not self.inputs.clock["k_torque"] > 0.0:
                 return Reason.NO_REFERENCE_TORQUE  # nan until EC1 (none configured)
-            return Reason.CALIBRATING if self.seeding[wh.index] else Reason.WAITING
+            return Reason.CALIBRATING if self.seeding[wh.index] and \
+                self._inputs(wh) is not None else Reason.WAITING
         stale = self.inputs.stale_s
         if now - self._t_omega[wh.index] > stale[wh.speed_pgn]:
             return Reason.WHEEL_SPEED_STALE
