@@ -122,6 +122,16 @@ def test_each_gate_holds_on_its_signal(drive, name, stream, reason, hold):
     assert eng.stats.resets == 0
 
 
+@pytest.mark.parametrize("estimator", ["corrected", "ekf-mass"])
+def test_the_brake_holds_every_quarter_car_estimator(drive, estimator):
+    """Not only the EKF: the corrected SMO and the EKF with the load learnt online keep their
+    temperature and pressure (and the load) while the brake switch is on."""
+    frames = with_ccvs1_switches(drive[1], brake=inside)
+    result, eng = replay(config(estimator={"name": estimator}), frames)
+    _held_in_window(result, Reason.HELD_BRAKE, 1.0)
+    assert eng.stats.resets == 0
+
+
 def test_grade_from_altitude_without_pitch(drive):
     """A 5 % climb in VDS altitude (pitch not available) holds; the flat does not."""
     r = drive[0]

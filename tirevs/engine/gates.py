@@ -243,10 +243,11 @@ def _held_step(s, prm, t, v, w, u):
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def hold_rows(bank, state, t, freeroll, ekf, smo):
+def hold_rows(bank, state, t, freeroll, ekf, smo, ekf_mass):
     """Hold the held wheels before a step at ``t``: a free-rolling row (kind ``freeroll``)
     loses its radius interval and steps on (its thermal model needs no torque); a quarter
-    car (``ekf``, ``smo``) keeps its temperature and pressure (:func:`_held_step`), and its
+    car (``ekf``, ``smo``, ``ekf_mass``: its load too) keeps its temperature and pressure
+    (:func:`_held_step`), and its
     measurements are taken off ``bank.meas`` so that the
     common step skips it. Returns the rows stepped here."""
     m = bank.meas
@@ -258,7 +259,7 @@ def hold_rows(bank, state, t, freeroll, ekf, smo):
         kind = bank.kinds[i]
         if kind == freeroll:
             freeroll_hold(s)
-        elif (kind == ekf or kind == smo) and not (
+        elif (kind == ekf or kind == smo or kind == ekf_mass) and not (
                 math.isnan(m[0, i]) and math.isnan(m[1, i]) and math.isnan(m[2, i])):
             _held_step(s, bank.params[i], t, m[0, i], m[1, i], m[2, i])
             m[0, i] = m[1, i] = m[2, i] = np.nan

@@ -444,7 +444,7 @@ def _ingest(bank, state, frames, k0, poll_at, idle_s):
             if _route(state, bank.meas, k_slot, t, payload):
                 if t < clock.held_until:
                     counts.samples += gates.hold_rows(bank, state, t, Kind.FREEROLL, Kind.EKF,
-                                                      Kind.SMO)
+                                                      Kind.SMO, Kind.EKF_MASS)
                 stepped, bad = _step_rows(bank, t)
                 counts.samples += stepped
                 if bad:
@@ -527,4 +527,4 @@ def hold_rows(kinds, states, params, gains, meas, active, clock, slots, fields, 
     """:func:`gates.hold_rows` (the Python path's, before :func:`step_rows`)."""
     return gates.hold_rows(Bank(kinds, states, params, gains, meas, active),
                            KernelState(clock, slots, fields, wheels, counts, checks),
-                           t, Kind.FREEROLL, Kind.EKF, Kind.SMO)
+                           t, Kind.FREEROLL, Kind.EKF, Kind.SMO, Kind.EKF_MASS)
