@@ -350,10 +350,16 @@ def main(argv: list[str] | None = None) -> int:
     oob = sum(sum(q.out_of_bounds.values()) for *_, r in results for q in r.extra.values())
     warnings = sum(w.false_warnings for *_, r in results for w in r.wheels)
     over = [(t, lab, k, w.name) for t, lab, k, _, r in results for w in r.wheels
-            if not w.e_p <= 1.0]
+            if w.e_p > 1.0]
+    unmeasured = Counter((t, lab, k) for t, lab, k, _, r in results for w in r.wheels
+                         if not math.isfinite(w.e_p))
     print(f"\n{len(results)} drives in {time.perf_counter() - start:.0f} s: {oob} valid rows "
           f"outside physical bounds, {warnings} false warnings, {len(over)} wheel ends with "
-          f"e_P above 1 % (or none measured)")
+          f"e_P above 1 %, {sum(unmeasured.values())} with no cruise after learning")
+    if unmeasured:
+        print("no cruise after learning (learning took the whole drive, or no steady speed "
+              "after it): " + ", ".join(f"{t} {lab} {k} ({n} ends)"
+                                        for (t, lab, k), n in sorted(unmeasured.items())))
     return 0
 
 
