@@ -233,14 +233,18 @@ def test_the_load_is_learnt_while_the_wheels_learn_and_drives_their_slip(hilly_h
             wh.prm[I_FZ] * cal.reference.load)
 
 
-def test_a_first_start_waits_for_the_seed_instead_of_diverging():
+@pytest.mark.parametrize("grade_pct", [0.0, 4.0])
+def test_a_first_start_waits_for_the_seed_instead_of_diverging(grade_pct):
     """No checkpoint, CCVS1 2.5 % off and a_R 0.015 (a real tire): started on the reference
     as it comes, every estimator would read 2.5 % / 0.015 = 170 % of pressure, pin at its
     bound and restart over and over (100-600 times per wheel before its seed). A wheel now
     waits, "calibrating", for its seed (10 s of steady driving) and starts on the seeded
-    scale, the reference factor from its reference wheels' model at their warm reference."""
+    scale, the reference factor from its reference wheels' model at their warm reference.
+    Seeded on a 4 % grade, the drive wheels' slip (~1.5 %, 100 % of pressure) is in the
+    seed: left to the learning loop, they diverged over and over and never learnt."""
     from tirevs.engine.report import Reason
-    sc = _scenario(60.0, brakes=BrakeApplications(), shifting=False, retarder=False)
+    sc = _scenario(60.0, brakes=BrakeApplications(), shifting=False, retarder=False,
+                   grade=GradeProfile(((0.0, grade_pct), (2000.0, grade_pct))))
     sc = sc.with_changes(plant={**sc.plant, "radius_pressure_pct_per_pct": 0.015})
     (t, arb, length, payload), _ = _drive(sc)
     cfg = _config()

@@ -27,7 +27,7 @@ from tirevs.config import CalibrationConfig, ServiceConfig
 from tirevs.engine.admission import Admission
 from tirevs.engine.checkpoint import WheelCheckpoint
 from tirevs.engine.gates import Gate
-from tirevs.engine.reference import AbsoluteRatio, WheelReference
+from tirevs.engine.reference import SLIP_MAX, AbsoluteRatio, WheelReference, wheel_slip
 from tirevs.engine.report import Reason
 from tirevs.engine.warning import NO_WARNING, UNDER
 from tirevs.engine.wheels import Wheel, WheelSet
@@ -403,13 +403,19 @@ class Calibration:
 
     def _seed(self, wh: Wheel, c: WheelCalibration, v: float, dt: float) -> None:
         """One sample of a wheel's first SEED_S: the scale that puts the model's radius (12)
-        at the reference pressure on the measured ``v / omega`` (slip aside); it needs the
-        wheel speed only, not the estimator (which a 5 % error may have pinned or made
-        diverge: 5 % / a_R = 333 % of pressure with a_R = 0.015)."""
+        at the reference pressure on the measured ``v / (omega (1 - lambda))``, its model
+        slip at the bus's torque (a drive wheel's 1.5 % on a grade left to the loop is 100 %
+        of pressure at a_R 0.015: its estimator diverged over and over and never learnt);
+        it needs the wheel speed only, not the estimator (which a 5 % error may have pinned
+        or made diverge: 5 % / a_R = 333 % of pressure with a_R = 0.015)."""
         v_w = v * self._scale(c)
-        radius = effective_radius(
-            self._warm_reference_kpa(wh, c, c.temperature_degc) / 100.0, v_w, c.prm)
-        c.seed_sum += radius * wh.omega / (v * self.common_scale * self._ref)
+        p_bar = self._warm_reference_kpa(wh, c, c.temperature_degc) / 100.0
+        lam = wheel_slip(wh, c.temperature_degc, p_bar, v_w, wh.omega, c.prm,
+                         self.inputs.wheel_torque())
+        if not abs(lam) <= SLIP_MAX:
+            return  # the torque not known now, or a wheel spinning: not a sample
+        radius = effective_radius(p_bar, v_w, c.prm)
+        c.seed_sum += radius * wh.omega * (1.0 - lam) / (v * self.common_scale * self._ref)
         c.seed_n += 1
         c.learned_s += dt
         if c.learned_s >= SEED_S:

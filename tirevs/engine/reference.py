@@ -75,6 +75,17 @@ def reference_wheels(config: ServiceConfig, wheels: WheelSet) -> list[Wheel]:
     return [wh for wh in wheels.wheels if wh.cfg.location >> 4 == axle]
 
 
+def wheel_slip(wh: Wheel, temp: float, p_bar: float, v_mps: float, omega: float,
+               prm: np.ndarray, torque: float) -> float:
+    """A wheel's model slip (:func:`free_slip`): its rolling resistance's on a free wheel,
+    its wheel torque ``torque`` [N m]'s over its tires on a driven one (nan: not known)."""
+    if wh.cfg.driven and not math.isfinite(torque):
+        return math.nan
+    return float(free_slip(temp, p_bar, v_mps, omega, prm,
+                           torque if wh.cfg.driven else math.nan,
+                           2.0 if wh.cfg.dual else 1.0))
+
+
 class WheelReference:
     """The factor from a wheel-based reference to the vehicle's speed (1.0 where the
     reference is not wheel-based)."""
@@ -155,17 +166,11 @@ class WheelReference:
                 continue
             if not (math.isfinite(temp) and math.isfinite(p) and omega > 0.0):
                 continue
-            lam = 0.0
-            lam_cfg = 0.0
-            if wh.cfg.driven and not math.isfinite(u):
-                lam = math.nan  # the torque not known now: no factor from this wheel
-            else:
-                tires = 2.0 if wh.cfg.dual else 1.0
-                lam = float(free_slip(temp, p, v_mps, omega, prm, u, tires))
-                lam_cfg = lam if self.load == 1.0 else \
-                    float(free_slip(temp, p, v_mps, omega, wh.prm, u, tires))
+            lam = wheel_slip(wh, temp, p, v_mps, omega, prm, u)
             if not abs(lam) <= SLIP_MAX:
-                continue
+                continue  # nan: the torque not known now, no factor from this wheel
+            lam_cfg = lam if self.load == 1.0 else \
+                wheel_slip(wh, temp, p, v_mps, omega, wh.prm, u)
             slips += lam_cfg
             warm, cold = warm_bar[k][:2] if warm_bar is not None else (p, p)
             if not (math.isfinite(warm) and math.isfinite(cold)):
