@@ -403,11 +403,9 @@ class Calibration:
 
     def _seed(self, wh: Wheel, c: WheelCalibration, v: float, dt: float) -> None:
         """One sample of a wheel's first SEED_S: the scale that puts the model's radius (12)
-        at the reference pressure on the measured ``v / (omega (1 - lambda))``, its model
-        slip at the bus's torque (a drive wheel's 1.5 % on a grade left to the loop is 100 %
-        of pressure at a_R 0.015: its estimator diverged over and over and never learnt);
-        it needs the wheel speed only, not the estimator (which a 5 % error may have pinned
-        or made diverge: 5 % / a_R = 333 % of pressure with a_R = 0.015)."""
+        at the reference pressure on the measured ``v / (omega (1 - lambda))``, lambda its
+        model slip at the bus's torque, from the wheel speed only, not the estimator
+        (docs/architecture.md "Calibration": why both)."""
         v_w = v * self._scale(c)
         p_bar = self._warm_reference_kpa(wh, c, c.temperature_degc) / 100.0
         lam = wheel_slip(wh, c.temperature_degc, p_bar, v_w, wh.omega, c.prm,
