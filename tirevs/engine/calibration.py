@@ -194,9 +194,12 @@ class WheelCalibration:
     def temperature_degc(self, value: float) -> None:
         self.t_base = value - self.prm[I_FZ] * self.heat
 
-    def radius_mismatch(self, error: float, a_r: float) -> float:
+    def radius_mismatch(self, error: float, a_r: float, t_s: float) -> float:
         """The relative radius its relative pressure ``error`` stands for (a_R times it) at
-        its seed's scale (nan: not seeded): the part its learning loop has taken put back."""
+        its seed's scale (nan: not seeded, or settling at bus time ``t_s``): the part its
+        learning loop has taken put back."""
+        if not t_s >= self.settle_until_s:
+            return math.nan
         return a_r * error - math.log(self.v_scale / self.seed_scale)
 
     def restart(self) -> None:
@@ -338,11 +341,9 @@ class Calibration:
         common = [e for e, c in zip(errors, self.cal) if c.calibrated and e == e]
         if in_window:
             self._track(common, dt)
-            # the load learnt from the slip, from the seeding on, into every wheel's thermal
-            # model (11) and slip (docs/architecture.md "The load, learnt from the slip")
-            if self.reference.learn([
-                    c.radius_mismatch(e, a) if t_s >= c.settle_until_s
-                    else math.nan for e, a, c in zip(errors, self.a_r, self.cal)], dt):
+            # the load from the slip into the thermal models and the slip (docs/architecture.md)
+            if self.reference.learn([c.radius_mismatch(e, a, t_s) for e, a, c in
+                                     zip(errors, self.a_r, self.cal)], dt):
                 for wh, c in zip(self.wheels.wheels, self.cal):
                     c.prm[I_FZ] = wh.prm[I_FZ] * self.reference.load
                 self.wheels.set_load(self.reference.load)
@@ -421,8 +422,7 @@ class Calibration:
             c.seeded = True
             self._restart_wheel(wh, c)  # from the reference, with the seeded scale
 
-    def _learn(self, wh: Wheel, c: WheelCalibration, e: float, dt: float,
-               t_s: float) -> None:
+    def _learn(self, wh: Wheel, c: WheelCalibration, e: float, dt: float, t_s: float) -> None:
         """One accepted learning sample of a seeded wheel: the outer loop."""
         e = min(max(e, -ERROR_CLIP), ERROR_CLIP)
         c.v_scale *= 1.0 - self.config.learn_gain * self.a_r[wh.index] * e * dt
