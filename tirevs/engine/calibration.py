@@ -237,7 +237,9 @@ class Calibration:
         self._a_r_common = float(np.median(self.a_r))
         self._t_amb = config.estimator.ambient_temperature_degc
         self.gate = ResetGate(self.config, inputs, wheels)
-        self.cal = [WheelCalibration(wh.monitor.reference_kpa, wh.prm.copy())
+        # each wheel's model parameters are its row of the estimators' bank: the load
+        # learnt into them (WheelSet.set_load) is the thermal model's and the slip's too
+        self.cal = [WheelCalibration(wh.monitor.reference_kpa, wheels.bank.params[wh.index])
                     for wh in wheels.wheels]
         self.common_scale = 1.0
         #: a wheel-based reference's own slip and speed growth (1.0: not wheel-based)
@@ -344,8 +346,6 @@ class Calibration:
             # the load from the slip into the thermal models and the slip (docs/architecture.md)
             if self.reference.learn([c.radius_mismatch(e, a, t_s) for e, a, c in
                                      zip(errors, self.a_r, self.cal)], dt):
-                for wh, c in zip(self.wheels.wheels, self.cal):
-                    c.prm[I_FZ] = wh.prm[I_FZ] * self.reference.load
                 self.wheels.set_load(self.reference.load)
         self._warning_offsets(common)
         self._deviations(errors)

@@ -112,14 +112,14 @@ class WheelSet:
                            for _ in self.wheels]
 
     def set_load(self, load: float) -> None:
-        """Put a learnt load, ``load`` times each wheel's configured one, into the radius
+        """Put a learnt load, ``load`` times each wheel's configured one, into the
         estimators' parameters (their rows of the bank, and theirs for the Python path):
-        a driven wheel's slip from its torque, eq. (1)-(2) and (8), goes with 1 / F_z
-        (tirevs.engine.reference learns it)."""
+        a driven wheel's slip from its torque, eq. (1)-(2) and (8), goes with 1 / F_z, and
+        the thermal model (11) with F_z. tirevs.engine.reference learns it only where every
+        driven wheel runs the radius estimator (``reference.corrected``)."""
         for wh in self.wheels:
-            if wh.est.name == "freeroll":
-                self.bank.params[wh.index, I_FZ] = wh.est.kernel()[2][I_FZ] = \
-                    wh.prm[I_FZ] * load
+            _, _, prm, _ = wh.est.kernel()
+            self.bank.params[wh.index, I_FZ] = prm[I_FZ] = wh.prm[I_FZ] * load
 
     def apply(self, t_s: float) -> None:
         """Apply the measurements in ``bank.meas`` (rows v, omega, u; nan = not in this
