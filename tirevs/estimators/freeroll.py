@@ -174,7 +174,12 @@ def freeroll_step(s, prm, g, t_new, v_m, w_m, u_m):
         v = x[0]
         t_sc = model.stationary_temperature(v, g[GAIN.t_ambient_degc], prm)
         x[2] = t_sc + (x[2] - t_sc) * math.exp(-dt / model.time_constant(v, prm))
-        s[STATE.p_var] += g[GAIN.q_pressure] * dt
+        # the random walk runs on measured time only: a gate's hold (or a hole in the wheel
+        # speed) is no evidence of a change, and its variance would hand the first noisy
+        # interval after it the estimate (a_R 0.015: 1-3 % jumps after each brake or
+        # retarder hold, then held); a change during it shows at the filter's own rate
+        if not math.isnan(s[STATE.angle]):
+            s[STATE.p_var] += g[GAIN.q_pressure] * dt
     s[HEAD.t] = t_new
     if not math.isnan(w_m):
         gap = t_new - s[STATE.t_w]
