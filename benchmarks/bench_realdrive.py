@@ -324,11 +324,14 @@ def main(argv: list[str] | None = None) -> int:
             for truck, label, k, ambient, r in pool.imap_unordered(_task, tasks):
                 results.append((truck, label, k, ambient, r))
                 oob = sum(sum(q.out_of_bounds.values()) for q in r.extra.values())
+                e_p = [w.e_p for w in r.wheels if math.isfinite(w.e_p)]
+                accuracy = f"e_P mean {np.mean(e_p):.2f} %, worst {max(e_p):.2f} %" if e_p \
+                    else "no cruise after learning"
                 print(f"[{len(results)}/{len(tasks)}] {truck} {label} {k} a_R={r.a_r:g} "
                       f"ambient {ambient:.0f} degC: {r.frames:,} frames, "
                       f"{sum(w.false_warnings for w in r.wheels)} false warnings, {oob} valid "
-                      f"rows outside bounds ({time.perf_counter() - start:.0f} s so far)",
-                      flush=True)
+                      f"rows outside bounds, {accuracy} "
+                      f"({time.perf_counter() - start:.0f} s so far)", flush=True)
     finally:
         shutil.rmtree(workdir, ignore_errors=True)
     order = {(t[0], t[1], t[2], t[3]): i for i, t in enumerate(tasks)}

@@ -353,6 +353,8 @@ class GatingConfig:
     grade_distance_m: float = 100.0
     balance_window_s: float = 3.0
     balance_mps2: float = 0.1
+    torque_rate_nm_per_s: float = 1000.0
+    torque_rate_tau_s: float = 0.5
     brake_hold_s: float = 1.0
     clutch_hold_s: float = 0.5
     shift_hold_s: float = 0.5
@@ -362,6 +364,7 @@ class GatingConfig:
     gear_change_hold_s: float = 0.5
     grade_hold_s: float = 2.0
     balance_hold_s: float = 2.0
+    torque_rate_hold_s: float = 0.5
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -369,7 +372,8 @@ class GatingConfig:
             if f.name != "enabled" and not value >= 0:
                 raise ValueError(f"{f.name} must be >= 0")
         for name in ("min_speed_mps", "gear_change_fraction", "grade_pct", "grade_distance_m",
-                     "balance_window_s", "balance_mps2"):
+                     "balance_window_s", "balance_mps2", "torque_rate_nm_per_s",
+                     "torque_rate_tau_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0")
 

@@ -191,7 +191,8 @@ class Admission:
                                    kernel_slot(self.v_pgn, Role.SPEED), self.v_pgn,
                                    kernel_slot(PGN_ETC2, Role.GEAR), quarter,
                                    frozenset(pgn for pgn, k in self.gate_slot_of.items()
-                                             if ctx_roles[k] == Role.GATE))
+                                             if ctx_roles[k] == Role.GATE),
+                                   kernel_slot(PGN_EEC1, Role.TORQUE))
 
     def _init_gates(self, config: ServiceConfig, ctx_slots, checks: list[dict]) -> None:
         """The context slots, the checks, the wheels' gates and the torque balance's truck."""

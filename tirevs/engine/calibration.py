@@ -317,14 +317,11 @@ class Calibration:
         if self._last_v == self._last_v:
             self._accel += dt / (ACCEL_TAU_S + dt) * ((v - self._last_v) / dt - self._accel)
         self._last_v = v
-        # the reference wheels' radius grows with the vehicle's speed: the speed their
-        # estimators get, not the reference's (which carries their slip and scale error)
-        self._ref = self.reference.update(v * float(np.mean(
-            [self._scale(self.cal[w.index]) for w in self.reference.wheels] or [1.0])), [
+        self._ref = self.reference.update(v, [
             (self._warm_reference_kpa(wh, c, c.temperature_degc) / 100.0,
              c.reference_kpa / 100.0, c.temperature_degc)
             for wh, c in ((w, self.cal[w.index]) for w in self.reference.wheels)],
-            inputs.wheel_torque())
+            inputs.wheel_torque(), [self._scale(self.cal[w.index]) for w in self.reference.wheels])
         cfg = self.config
         in_window = cfg.speed_min_mps <= v <= cfg.speed_max_mps \
             and abs(self._accel) <= cfg.steady_accel_mps2

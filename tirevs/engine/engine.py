@@ -85,6 +85,8 @@ class Engine:
         self._abs_field = abs_ref.split(".")[-1]
         self.publisher = Publisher(config, self.codec, self.wheels, self.stats, on_warning)
         self._input_keys = frozenset(pgn << 8 for pgn in self.codec.input_pgns)
+        #: the context-only PGNs' keys (EEC3, EBC1, ETC1, ERC1: no record, the kernel's slots)
+        self._context_keys = frozenset(pgn << 8 for pgn in self.inputs.gate_slot_of)
         #: calibration resets from the bus (TPRS, answered with TPRI) and the command line
         self.resets = ResetRequests(
             self.codec, config.output.source_address, self.calibration, self.wheels,
@@ -220,11 +222,16 @@ class Engine:
                       is_remote: bool, is_error: bool, is_fd: bool) -> None:
         """The frames the compiled loop leaves to Python: not ordinary data frames, address
         claims and requests, BAM transport (EC1), EBC2's relative speeds, and inputs while a
-        wheel waits to start. Decoded by the codec, admitted and routed by the compiled functions."""
+        wheel waits to start. Decoded by the codec, admitted and routed by the compiled functions.
+        A context-only frame (EEC3, EBC1, ETC1, ERC1) has no record: the kernel's slot, as in
+        the compiled loop (dropped here before: the friction was missing from the torque,
+        8-10 % of the engine's, and the gates were blind until every wheel had started)."""
         st = self.stats
         st.count("frames")
         key = arbitration_id & PGN_ID_MASK
-        if key not in self._input_keys and not is_error:
+        context = key in self._context_keys and is_extended and not (is_remote or is_error
+                                                                      or is_fd)
+        if key not in self._input_keys and not is_error and not context:
             pf = arbitration_id >> 16 & 0xFF
             if (pf == 0xEE or pf == 0xEA) and not is_remote:
                 self.publisher.on_claim_frame(arbitration_id, data, t_s)
@@ -235,16 +242,18 @@ class Engine:
                 self.reference.on_frame(arbitration_id, data, t_s)  # EC1 over BAM
             st.ignored += 1
             return
-        rec = self.codec.decode(arbitration_id, data, t_s, is_extended, is_remote=is_remote,
-                                is_error=is_error, is_fd=is_fd)
-        if rec is None:
-            st.ignored += 1
+        rec = None if context else self.codec.decode(
+            arbitration_id, data, t_s, is_extended, is_remote=is_remote, is_error=is_error,
+            is_fd=is_fd)
+        inputs = self.inputs
+        slot = kernel.find_slot(inputs.state.slots, arbitration_id)
+        if not context and rec is None or context and not (
+                slot >= 0 and len(data) >= inputs.state.slots[slot]["min_length"]):
+            st.ignored += 1  # a context frame too short: as the compiled loop leaves it
             return
         if isinstance(rec, Rejected):
             st.reject(rec.reason.name)
             return
-        inputs = self.inputs
-        slot = kernel.find_slot(inputs.state.slots, arbitration_id)
         payload = np.uint64(int.from_bytes(data[:8], "little"))
         if not inputs.admit(arbitration_id, payload, min(len(data), 8), t_s, slot,
                             self._time_jump):
@@ -333,14 +342,7 @@ class Engine:
     @property
     def fingerprint(self) -> str:
         """What a checkpoint of this engine is valid for: estimator, gains, truck, wheels."""
-        c = self.config
-        parts = [c.estimator.name, sorted(c.estimator.gains.items()), self.params.to_dict(),
-                 [(w.location, w.speed_signal, w.brake_radius_m) for w in c.wheels]]
-        if any(not w.driven or w.truck_overrides or w.source_address is not None
-               for w in c.wheels):  # (added only then: older checkpoints stay valid)
-            parts.append([(w.driven, sorted(w.truck_overrides.items()), w.source_address)
-                          for w in c.wheels] + sorted(c.estimator.freeroll_gains.items()))
-        return fingerprint(parts)
+        return _fingerprint(self.config, self.params)
 
     def checkpoint(self) -> list[WheelCheckpoint]:
         """The slow states of the wheels whose estimator is running and sane."""
@@ -420,3 +422,14 @@ def _run_entry(run: tuple | None, kernel_args: tuple, t: np.ndarray, arb: np.nda
         return run
     return (kernel.compiled_entry(kernel.ingest, (*kernel_args, t, arb, length, payload, 0,
                                                   0.0, 0.0)), t, arb, length, payload)
+
+
+def _fingerprint(c: ServiceConfig, params) -> str:
+    """:attr:`Engine.fingerprint` of configuration ``c`` with truck parameters ``params``."""
+    parts = [c.estimator.name, sorted(c.estimator.gains.items()), params.to_dict(),
+             [(w.location, w.speed_signal, w.brake_radius_m) for w in c.wheels]]
+    if any(not w.driven or w.truck_overrides or w.source_address is not None
+           for w in c.wheels):  # (added only then: older checkpoints stay valid)
+        parts.append([(w.driven, sorted(w.truck_overrides.items()), w.source_address)
+                      for w in c.wheels] + sorted(c.estimator.freeroll_gains.items()))
+    return fingerprint(parts)

@@ -38,6 +38,7 @@ class Gate(enum.IntEnum):
     GEAR_CHANGE = 6
     GRADE = 7
     TORQUE_BALANCE = 8
+    TORQUE_CHANGE = 9
 
 
 class Source(enum.IntEnum):
@@ -48,6 +49,7 @@ class Source(enum.IntEnum):
     GEAR_CHANGE = 2  #: ETC2's ratio moved by more than ``hi`` (relative): a pulse
     ALTITUDE = 3     #: the altitude's rise over ``lo`` metres driven, as a grade, beyond hi
     BALANCE = 4      #: the torque balance's residual over ``lo`` seconds beyond ``hi``
+    TORQUE_RATE = 5  #: the bus's wheel torque moving faster than ``hi`` [N m/s] (over ``lo`` s)
 
 
 #: one check: where it is read (slot, -1 for the speed reference's frames; the raw field as
@@ -157,10 +159,23 @@ def _altitude(c, clock, t, alt):
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def on_frame(state, k_slot, t, payload, speed, gear_before):
+def _torque_rate(c, t, u):
+    """The wheel torque's rate from its low-pass over ``c.lo`` s (``c.x0``): a ramp of r N m/s
+    leaves the torque ``r lo`` above it; a whole-percent step decays from it in ``lo``."""
+    dt = t - c.t_prev
+    if math.isnan(c.x0) or not 0.0 <= dt <= 1.0:  # the first torque, or a gap
+        c.x0 = u
+    else:
+        c.x0 += dt / (c.lo + dt) * (u - c.x0)
+        _set(c, abs(u - c.x0) > c.hi * c.lo, t)
+    c.t_prev = t
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def on_frame(state, k_slot, t, payload, speed, gear_before, torque):
     """The checks of an admitted frame of slot ``k_slot`` (``speed``: it carried the speed
-    reference; ``gear_before``: ETC2's ratio before it, nan when not ETC2). Updates
-    ``clock.held_until``."""
+    reference; ``gear_before``: ETC2's ratio before it, nan when not ETC2; ``torque``: the
+    wheel torque it gave [N m], nan when not EEC1). Updates ``clock.held_until``."""
     clock = state.clock[0]
     checks = state.checks
     changed = False
@@ -194,6 +209,11 @@ def on_frame(state, k_slot, t, payload, speed, gear_before):
             c.seen += 1.0
             c.valid += 1.0
             _balance(c, clock, t, clock.v)
+            changed = True
+        elif src == Source.TORQUE_RATE and not math.isnan(torque):
+            c.seen += 1.0
+            c.valid += 1.0
+            _torque_rate(c, t, torque)
             changed = True
         elif src == Source.GEAR_CHANGE and not math.isnan(gear_before):
             c.seen += 1.0

@@ -16,20 +16,23 @@ from tirevs.config import DRIVEN_RADIUS, GatingConfig, ServiceConfig
 from tirevs.engine import reference
 from tirevs.engine.gates import Gate, Source
 from tirevs.j1939.context import PGN_EEC3, ContextTables
+from tirevs.j1939.ids import PGN_EEC1
 
 #: the gates each kind of wheel is held by. A quarter car (EKF, SMO) by all: its dynamics
 #: (8) take the bus's torque as the wheel's, and its temperature comes from the torque
 #: balance. The radius estimator on a driven wheel by those that make the wheel torque not
 #: the bus's (its drive slip): brake, ABS/ASR, clutch, shift, retarder, gear change; a grade
 #: changes the torque needed, not the torque's truth. A free wheel by those that brake it.
-QUARTER_GATES = sum(1 << g for g in Gate)
+QUARTER_GATES = sum(1 << g for g in Gate if g != Gate.TORQUE_CHANGE)
 RADIUS_GATES = sum(1 << g for g in (Gate.BRAKE, Gate.CLUTCH, Gate.SHIFT, Gate.RETARDER,
                                     Gate.ABS, Gate.GEAR_CHANGE))
 FREE_GATES = (1 << Gate.BRAKE) | (1 << Gate.ABS)
 #: a wheel-based speed reference (CCVS1's, EBC2's front axle) is the speed of wheels that
 #: slip with what the driveline does: against it every wheel is held by every gate but the
 #: quarter car's torque balance (measured on the 4x2's real drive, a_R 0.3: cruise pressure
-#: error 3.6-4.7 % -> 1.6-3.0 %, pressure published 99 % -> 88 % of the time)
+#: error 3.6-4.7 % -> 1.6-3.0 %, pressure published 99 % -> 88 % of the time), and by the
+#: torque changing fast: the reference's slip (tirevs.engine.reference) is taken every
+#: 0.1 s from the torque, steady state, and lags it (the quarter car models (8) itself)
 WHEEL_BASED_GATES = sum(1 << g for g in Gate if g != Gate.TORQUE_BALANCE)
 WHEEL_BASED_REFERENCES = ("CCVS1.", "EBC2.")
 
@@ -99,18 +102,22 @@ def hold_of(g: GatingConfig, gate: Gate) -> float:
             Gate.SHIFT: g.shift_hold_s, Gate.RETARDER: g.retarder_hold_s,
             Gate.ABS: g.abs_hold_s, Gate.LOW_SPEED: g.low_speed_hold_s,
             Gate.GEAR_CHANGE: g.gear_change_hold_s, Gate.GRADE: g.grade_hold_s,
-            Gate.TORQUE_BALANCE: g.balance_hold_s}[gate]
+            Gate.TORQUE_BALANCE: g.balance_hold_s,
+            Gate.TORQUE_CHANGE: g.torque_rate_hold_s}[gate]
 
 
 def build_checks(config: ServiceConfig, ctx: ContextTables, slot_of, stale_s, pitch_field,
                  v_slot: int, v_pgn: int, gear_slot: int, quarter: bool,
-                 context_only: frozenset[int] = frozenset()) -> list[dict]:
+                 context_only: frozenset[int] = frozenset(), torque_slot: int = -1
+                 ) -> list[dict]:
     """The checks, as the :data:`~tirevs.engine.gates.CHECK` fields: ``slot_of(pgn)`` the slot
     of a PGN (-1: none), ``stale_s(pgn)`` its stale time, ``pitch_field`` VDS's pitch field
     (None: none), ``v_slot``/``gear_slot`` the slots of the speed reference and of ETC2
-    (-1: not the kernel's), ``v_pgn`` the speed reference's PGN, ``quarter``: some wheel is a quarter car (the torque balance), ``context_only`` the PGNs
-    whose valid frames arm the derived gates (EBC1, ETC1, ERC1: a paper drive's bus has
-    CCVS1 with its switches, never these)."""
+    (-1: not the kernel's), ``v_pgn`` the speed reference's PGN, ``quarter``: some wheel is
+    a quarter car (the torque balance), ``context_only`` the PGNs whose valid frames arm the
+    derived gates (EBC1, ETC1, ERC1: a paper drive's bus has CCVS1 with its switches, never
+    these), ``torque_slot`` EEC1's (-1: not the kernel's; the torque's rate is checked
+    against a wheel-based reference only)."""
     g = config.gating
     if not g.enabled:
         return []
@@ -152,6 +159,9 @@ def build_checks(config: ServiceConfig, ctx: ContextTables, slot_of, stale_s, pi
     add(Gate.LOW_SPEED, Source.LOW_SPEED, v_slot, v_pgn, band=(g.min_speed_mps, math.inf))
     add(Gate.GEAR_CHANGE, Source.GEAR_CHANGE, gear_slot, -1,
         band=(-math.inf, g.gear_change_fraction))
+    if config.speed_reference.startswith(WHEEL_BASED_REFERENCES):
+        add(Gate.TORQUE_CHANGE, Source.TORQUE_RATE, torque_slot, PGN_EEC1,
+            band=(g.torque_rate_tau_s, g.torque_rate_nm_per_s))
     if quarter:
         add(Gate.TORQUE_BALANCE, Source.BALANCE, v_slot, v_pgn,
             band=(g.balance_window_s, g.balance_mps2))

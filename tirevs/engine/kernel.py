@@ -334,6 +334,7 @@ def _route(state, meas, k_slot, t, payload):
     fields = state.fields[k_slot]
     step = False
     gear_before = clock.gear if role == Role.GEAR else np.nan
+    torque = np.nan
     if role == Role.WHEELS:
         meas[:, :] = np.nan
         for i in range(state.wheels.shape[0]):
@@ -372,6 +373,7 @@ def _route(state, meas, k_slot, t, payload):
                 clock.torque_pct = x
                 clock.t_torque = t
                 u = x * clock.k_torque * clock.gear
+                torque = u
                 if u == u:
                     meas[:, :] = np.nan
                     meas[2, :] = u
@@ -384,7 +386,7 @@ def _route(state, meas, k_slot, t, payload):
                 clock.t_gear = t
     if state.slots[k_slot].checks > 0:
         gates.on_frame(state, k_slot, t, payload, role == Role.SPEED,
-                       gear_before)
+                       gear_before, torque)
     return step
 
 

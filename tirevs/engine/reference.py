@@ -142,9 +142,13 @@ class WheelReference:
         return True
 
     def update(self, v_mps: float, warm_bar: list[tuple[float, float, float]] | None = None,
-               torque: float = math.nan) -> float:
-        """The factor at vehicle speed ``v_mps`` (the reference already scaled), from the
-        reference wheels' current estimator states; the last one where none is usable.
+               torque: float = math.nan, scales: Sequence[float] = ()) -> float:
+        """The factor at the reference's speed ``v_mps`` times the mean of ``scales``, the
+        scales of the reference wheels' speed references (the factor in them): the speed
+        their estimators get, the vehicle's, on which their radius grows (b_R), not the
+        reference's own, which carries their slip and scale error (at a_R 0.015 that slip
+        in the growth read +1.2 % of pressure per % of slip: 4x2 drive 0 at 1.87 %); from
+        the reference wheels' current estimator states; the last one where none is usable.
         ``warm_bar``: per reference wheel, (its reference pressure at the thermal model's
         temperature, its cold reference [bar], that temperature [degC]): the radius its
         warming adds, fed forward (else left to the calibration's common tracking, which lags
@@ -153,6 +157,7 @@ class WheelReference:
         its wheel speed and the bus's wheel torque ``torque`` [N m]."""
         if not self.wheels:
             return 1.0
+        v_mps *= float(np.mean(scales)) if len(scales) else 1.0
         total, n, slips = 0.0, 0, 0.0
         for k, (wh, prm) in enumerate(zip(self.wheels, self._prm)):
             if wh.started:

@@ -53,6 +53,7 @@ class Reason(enum.StrEnum):
     HELD_GEAR_CHANGE = "held: gear ratio changing"
     HELD_GRADE = "held: grade"
     HELD_TORQUE_BALANCE = "held: torque balance does not close"
+    HELD_TORQUE_CHANGE = "held: torque changing"
 
     @property
     def held(self) -> bool:
@@ -100,7 +101,7 @@ NAMES = Quantities._fields
 #: the reason of each gate, by the int of its tirevs.engine.gates.Gate
 HELD_REASONS = (Reason.HELD_BRAKE, Reason.HELD_CLUTCH, Reason.HELD_SHIFT, Reason.HELD_RETARDER,
                 Reason.HELD_ABS, Reason.HELD_LOW_SPEED, Reason.HELD_GEAR_CHANGE,
-                Reason.HELD_GRADE, Reason.HELD_TORQUE_BALANCE)
+                Reason.HELD_GRADE, Reason.HELD_TORQUE_BALANCE, Reason.HELD_TORQUE_CHANGE)
 
 
 @dataclass(frozen=True, slots=True)
