@@ -293,3 +293,46 @@ def test_config_takes_the_radius_estimator_for_driven_wheels(tmp_path):
     assert free.est.gains.driven == 0.0
     with pytest.raises(ConfigError, match="radius"):
         load_service_config(_config(tmp_path, [DRIVEN], estimator={"name": "radios"}))
+
+
+def test_a_hold_adds_no_pressure_variance_so_the_first_interval_after_it_is_not_the_estimate():
+    """A gate's hold is a gap in the measurements, not evidence that the pressure moved: the
+    random walk's variance grew over it (q x 60 s: 0.03 bar^2 against one interval's 0.03
+    bar^2 of noise at a_R 0.015), and the first noisy interval after each brake or retarder
+    hold set the estimate, which the next hold then kept (1-3 % steps on the real drives).
+    After a 60 s hold the variance is what it was, and the first interval moves the estimate
+    no more than a steady one does."""
+    from tirevs.estimators.freeroll import STATE, freeroll_hold
+
+    prm = ModelParams(radius_pressure_pct_per_pct=0.015, nominal_pressure_bar=9.0,
+                      loaded_radius_m=0.49, quarter_car_mass_kg=3500.0)
+    dt = 0.02
+    t = np.arange(0.0, 300.0, dt)
+    v = np.full(t.shape[0], 20.0)
+    p = np.full(t.shape[0], 9.0)
+    temp = _thermal_truth(prm, t, v, 15.0, 15.0)
+    wm = _free_wheel_drive(prm, t, v, p, temp)
+    vm = np.where(np.arange(t.shape[0]) % 5 == 0, np.round(v / STEP) * STEP, np.nan)
+    est = make_estimator("freeroll", prm, t_ambient_degc=15.0)
+    est.reset(InitialGuess(v[0], wm[0], 15.0, 9.0))
+    s, prm_a, g = est._s, prm.to_array(), est.kernel()[3]
+    step = est._kernel
+    held = (t >= 120.0) & (t < 180.0)
+    var_before = None
+    moves_before, moves_after = [], []
+    for k in range(t.shape[0]):
+        if held[k]:
+            if var_before is None:
+                var_before = float(s[STATE.p_var])
+            freeroll_hold(s)
+        before = float(est.state[3])
+        step(s, prm_a, g, t[k], vm[k], wm[k], np.nan)
+        if not math.isnan(vm[k]):
+            move = abs(float(est.state[3]) - before)
+            if 60.0 <= t[k] < 120.0:
+                moves_before.append(move)
+            elif t[k] >= 180.0 and len(moves_after) < 3:
+                moves_after.append(move)
+        if k and t[k - 1] < 180.0 <= t[k]:
+            assert float(s[STATE.p_var]) == pytest.approx(var_before, rel=1e-9)
+    assert max(moves_after) <= max(moves_before), (moves_after, max(moves_before))

@@ -103,6 +103,33 @@ def _grade_effect(drives, **calibration) -> float:
     return 100.0 * float(np.mean([up[t] - flat[t] for t in both]))
 
 
+def _real_tire(cfg):
+    """The configuration at a real truck tire's a_R 0.015."""
+    return dataclasses.replace(cfg, wheels=tuple(dataclasses.replace(w, truck_overrides={
+        **w.truck_overrides, "radius_pressure_pct_per_pct": 0.015}) for w in cfg.wheels))
+
+
+def test_the_reference_tires_grow_at_the_vehicles_speed_not_their_own():
+    """The reference wheels' radius grows with speed (b_R, 0.04 % per km/h): at the speed
+    the wheels' estimators get, the vehicle's. At CCVS1's own, which carries the drive
+    slip, +1 % of slip on a 4 % grade made 0.04 %/(km/h) x 72 km/h x 1 % = 3e-4 of radius,
+    -2 % of pressure on every wheel at a_R 0.015 (4x2 drive 0: 1.87 % -> 1.05 % cruise
+    error when fixed). Same drive flat and on the grade, tracking off."""
+    drives = []
+    for grade in (GradeProfile(), GradeProfile(((0.0, 0.0), (GRADE_AT_M, 0.0),
+                                                (GRADE_AT_M + 400.0, 4.0)))):
+        sc = _scenario(280.0, brakes=BrakeApplications(), shifting=False, retarder=False,
+                       grade=grade)
+        drives.append(_drive(sc.with_changes(plant={**sc.plant,
+                                                    "radius_pressure_pct_per_pct": 0.015})))
+    t_grade = GRADE_AT_M / 20.0
+    flat, up = (_errors(Engine(_real_tire(_config(tracking_tau_s=1e6))), *d) for d in drives)
+    both = [t for t in up if t_grade + 40.0 <= t < t_grade + 80.0 and t in flat]
+    assert len(both) > 30
+    effect = 100.0 * float(np.mean([up[t] - flat[t] for t in both]))
+    assert abs(effect) < 0.6, f"{effect:+.2f} % of pressure on the grade"
+
+
 def test_the_drive_slip_a_grade_puts_in_ccvs1_is_not_a_pressure_change(drives):
     """CCVS1 is the drive axle's wheel speed: on +4 % its tires slip ~1 % more, which
     without the correction reads as ~3 % more pressure on every wheel at a_R 0.3 (the
@@ -182,8 +209,8 @@ def test_the_reference_tires_warming_is_fed_forward(drives, monkeypatch):
     from tirevs.engine.reference import WheelReference
     fed = _mean_error(Engine(_config()), drives[0], 200.0)
     plain = WheelReference.update
-    monkeypatch.setattr(WheelReference, "update", lambda self, v, warm, torque: plain(
-        self, v, [(cold, cold, temp) for _, cold, temp in warm], torque))
+    monkeypatch.setattr(WheelReference, "update", lambda self, v, warm, torque, scales: plain(
+        self, v, [(cold, cold, temp) for _, cold, temp in warm], torque, scales))
     lagged = _mean_error(Engine(_config()), drives[0], 200.0)
     assert abs(fed) < 0.5 * abs(lagged), (fed, lagged)
 
@@ -259,7 +286,61 @@ def test_a_first_start_waits_for_the_seed_instead_of_diverging(grade_pct):
             engine.poll(now)
             if first is None and now >= float(t[0]) + 2.0:
                 first = {r.reason for r in engine.report(now)}
+                _friction_is_off_the_torque(engine, t, arb, payload, k)
     assert first == {Reason.CALIBRATING}, first
     assert all(c.seeded for c in engine.calibration.cal)
     assert all(wh.started for wh in engine.wheels.wheels)
     assert engine.stats.resets == 0, engine.stats.resets
+
+
+def _friction_is_off_the_torque(engine: Engine, t, arb, payload, k: int) -> None:
+    """While a wheel waits, its frames take the Python path: EEC3's friction (a context-only
+    PGN) must come off EEC1's torque there too (it was dropped: the torque 8-10 % of the
+    engine's high, and the gates blind, until every wheel had started)."""
+    from framegen import EEC1
+    from gatekit import EEC3
+
+    assert engine.wheels.waiting
+    pgn = (arb[:k] >> 8) & 0x3FFFF
+    last = {p: int.from_bytes(int(payload[np.flatnonzero(pgn == p)[-1]]).to_bytes(8, "little"),
+                              "little") for p in (0xF004, 0xFEDF)}
+    d = EEC1.decode(last[0xF004].to_bytes(8, "little"))
+    friction = EEC3.decode(last[0xFEDF].to_bytes(8, "little"))["NominalFrictionPercentTorque"]
+    gross = d["ActualEnginePercentTorque"]  # whole percent, SPN 4154 not available
+    assert friction > 0.0
+    assert engine.inputs.input("torque_pct") == pytest.approx(gross - friction, abs=1e-9)
+
+
+def test_a_torque_transient_holds_the_wheels_against_the_wheel_based_reference():
+    """The reference's slip is taken from the torque every 0.1 s, in steady state: after a
+    brake release the torque swings by 1-2 kN m within a second and that slip lags it (on
+    the 4x2's real drives at a_R 0.015 the speed the wheels got read +1.5 % of pressure at
+    1000-3000 N m/s, +19 % beyond). While the bus's wheel torque moves faster than
+    ``gating.torque_rate_nm_per_s`` every wheel is held ("held: torque changing"); in a
+    steady cruise, EEC1's whole-percent steps hold nothing."""
+    from tirevs.engine.gates import Gate
+    sc = _scenario(150.0, shifting=False, retarder=False, grade=GradeProfile())
+    (t, arb, length, payload), _ = _drive(sc)
+    cfg = _config()
+    engine = Engine(dataclasses.replace(cfg, gating=dataclasses.replace(cfg.gating,
+                                                                        enabled=True)))
+    k, rows = 0, []
+    while k < len(t):
+        k, why = engine.ingest(t, arb, length, payload, k, polls=True)
+        if why == Stop.POLL:
+            now = float(t[k - 1])
+            engine.poll(now)
+            rows.append((now - float(t[0]), engine.inputs.gate_holding(0, now)))
+    times = np.array([r[0] for r in rows])
+    reasons = [r[1] for r in rows]
+    brake = times[[r == Gate.BRAKE for r in reasons]]
+    change = times[[r == Gate.TORQUE_CHANGE for r in reasons]]
+    assert brake.size and change.size
+    since = np.array([x - brake[brake <= x].max() if (brake <= x).any() else np.inf
+                      for x in times])
+    # the transients follow the brake releases (the brake holds 1 s after it releases)
+    late = change[since[np.searchsorted(times, change)] > 8.0]
+    assert late.size <= 0.02 * change.size, late
+    steady = (since > 8.0) & (times > 20.0)
+    held = np.array([r == Gate.TORQUE_CHANGE for r in reasons])
+    assert held[steady].mean() < 0.01
