@@ -65,6 +65,12 @@ ABS_RATIO_BOUNDS = (0.8, 1.25)
 #: reference's; a grade does not (its torque is EEC1's, the reference's slip follows it:
 #: tirevs.engine.reference), nor the torque balance (the temperature channel's)
 LEARN_SPOILERS = frozenset(int(g) for g in Gate if g not in (Gate.GRADE, Gate.TORQUE_BALANCE))
+#: the common tracking acts above this speed [m/s], not only in the learning's window: it
+#: compares the calibrated wheels with their references at one instant, which needs neither
+#: a steady speed nor 40 km/h (a 4 % climb at 30-40 km/h, accelerating, left the reference's
+#: drift untracked for minutes: the tractor-trailer's drive 15 at a_R 0.015, cruise error
+#: 1.34 -> 1.12 %); below 18 km/h EBC2's 1/16 km/h is 0.35 % of the speed
+TRACK_MIN_SPEED_MPS = 5.0
 #: at most one log line per this much bus time for refused resets
 REFUSAL_LOG_PERIOD_S = 10.0
 #: a wheel restarted after a divergence whose estimator's temperature is further than this
@@ -339,11 +345,10 @@ class Calibration:
                         self._seed(wh, c, v, dt)
                 elif e == e and t_s >= c.settle_until_s:
                     self._learn(wh, c, e, dt, t_s)
-        # the calibrated wheels' errors: the common mode the tracking and the warning see
         common = [e for e, c in zip(errors, self.cal) if c.calibrated and e == e]
-        if in_window:
+        if v >= TRACK_MIN_SPEED_MPS:  # the tracking needs no steady speed (see _track)
             self._track(common, dt)
-            # the load from the slip into the thermal models and the slip (docs/architecture.md)
+        if in_window:  # the load from the slip into the thermal models and the slip
             if self.reference.learn([c.radius_mismatch(e, a, t_s) for e, a, c in
                                      zip(errors, self.a_r, self.cal)], dt):
                 self.wheels.set_load(self.reference.load)
@@ -435,7 +440,8 @@ class Calibration:
 
     def _track(self, common: Sequence[float], dt: float) -> None:
         """The common correction: against the absolute reference where configured, else
-        from the median of the calibrated wheels' errors ``common`` (3 or more)."""
+        from the median of the calibrated wheels' errors ``common`` (3 or more), the common
+        mode the warning sees too; at any speed above TRACK_MIN_SPEED_MPS."""
         if self.config.absolute_reference:
             if all(c.calibrated for c in self.cal):
                 scale = self._abs.scale()

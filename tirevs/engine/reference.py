@@ -45,6 +45,15 @@ LOAD_MIN_SLIP_SD = 1.5e-3
 LOAD_MIN_S = 60.0
 #: the absolute reference's samples (in the window) its learnt ratio needs
 ABS_MIN_SAMPLES = 30
+#: the factor applies to the reference's samples until the next update (the calibration's
+#: 0.1 s), on average half an update later: it is taken ahead by its rate over that much of
+#: an update. The drive slip follows the torque, which swings by 0.5-3 kN m/s for seconds
+#: after a brake release or a shift; lagged, the factor read every wheel's pressure 1-2 %
+#: low on each torque decay at a_R 0.015 (4x2 drive 1: cruise error 0.97 -> 0.80 %)
+FACTOR_LEAD = 0.5
+#: a factor moving more than this between updates jumped (a reference wheel started or
+#: stopped): not a rate
+FACTOR_JUMP = 0.01
 #: the load ratio is held within these (a truck's mass varies up to 4x between empty and
 #: loaded, ../shared/ITPMS.md; the config's loads are taken to be within this of the truth)
 LOAD_BOUNDS = (0.6, 1.8)
@@ -94,6 +103,7 @@ class WheelReference:
                  prm_at_load: Sequence[np.ndarray]) -> None:
         self.wheels = reference_wheels(config, wheels)
         self.factor = 1.0
+        self._last = math.nan  # the last update's factor, before its lead
         #: the reference wheels' model slip at the config's load (nan: none now)
         self.slip = math.nan
         #: the true load over the config's, learnt from the slip (1.0 until learnt)
@@ -185,7 +195,10 @@ class WheelReference:
             n += 1
         self.slip = slips / n if n else math.nan
         if n:
-            self.factor = total / n
+            f = total / n
+            step = f - self._last
+            self.factor = f + FACTOR_LEAD * step if abs(step) < FACTOR_JUMP else f
+            self._last = f
         return self.factor
 
 
