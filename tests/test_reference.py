@@ -344,3 +344,43 @@ def test_a_torque_transient_holds_the_wheels_against_the_wheel_based_reference()
     steady = (since > 8.0) & (times > 20.0)
     held = np.array([r == Gate.TORQUE_CHANGE for r in reasons])
     assert held[steady].mean() < 0.01
+
+
+def test_the_factor_is_taken_ahead_of_its_lag_behind_the_torque(monkeypatch):
+    """After each brake release the torque decays over seconds and the drive slip with it;
+    the factor, taken every 0.1 s and applied until the next update, lags it and every
+    wheel reads low (1-2 % of pressure at a_R 0.015 on the real drives). Taken ahead by
+    half an update (FACTOR_LEAD) the bias in the 2-8 s after the releases is gone."""
+    from tirevs.engine import reference
+    from tirevs.engine.gates import Gate
+    sc = _scenario(300.0, shifting=False, retarder=False, grade=GradeProfile())
+    frames, truth = _drive(sc.with_changes(plant={**sc.plant,
+                                                  "radius_pressure_pct_per_pct": 0.015}))
+
+    def after_releases(lead: float) -> float:
+        monkeypatch.setattr(reference, "FACTOR_LEAD", lead)
+        cfg = _real_tire(_config())
+        engine = Engine(dataclasses.replace(cfg, gating=dataclasses.replace(cfg.gating,
+                                                                            enabled=True)))
+        t, arb, length, payload = frames
+        k, last_brake, errs = 0, -math.inf, []
+        while k < len(t):
+            k, why = engine.ingest(t, arb, length, payload, k, polls=True)
+            if why != Stop.POLL:
+                continue
+            now = float(t[k - 1])
+            engine.poll(now)
+            if engine.inputs.gate_holding(0, now) == Gate.BRAKE:
+                last_brake = now
+            tt = round(now, 1)
+            if 2.0 <= now - last_brake <= 8.0 and all(c.calibrated for c in
+                                                      engine.calibration.cal):
+                errs += [r.estimate.pressure_pa / 1000.0 / truth[r.location][tt] - 1.0
+                         for r in engine.report(now) if tt in truth[r.location]]
+        assert len(errs) > 500
+        return 100.0 * float(np.mean(errs))
+
+    # the mean over the decays: the lag's bias (-0.17 % here, a steady 20 m/s with 200
+    # brake applications an hour; the real drives' shifts and grades swing more)
+    ahead, lagged = after_releases(0.5), after_releases(0.0)
+    assert lagged < -0.1 and abs(ahead) < 0.3 * abs(lagged), (ahead, lagged)
