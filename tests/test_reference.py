@@ -302,10 +302,10 @@ def _friction_is_off_the_torque(engine: Engine, t, arb, payload, k: int) -> None
 
     assert engine.wheels.waiting
     pgn = (arb[:k] >> 8) & 0x3FFFF
-    last = {p: int.from_bytes(int(payload[np.flatnonzero(pgn == p)[-1]]).to_bytes(8, "little"),
-                              "little") for p in (0xF004, 0xFEDF)}
-    d = EEC1.decode(last[0xF004].to_bytes(8, "little"))
-    friction = EEC3.decode(last[0xFEDF].to_bytes(8, "little"))["NominalFrictionPercentTorque"]
+    last = {p: int(payload[np.flatnonzero(pgn == p)[-1]]).to_bytes(8, "little")
+            for p in (0xF004, 0xFEDF)}
+    d = EEC1.decode(last[0xF004])
+    friction = EEC3.decode(last[0xFEDF])["NominalFrictionPercentTorque"]
     gross = d["ActualEnginePercentTorque"]  # whole percent, SPN 4154 not available
     assert friction > 0.0
     assert engine.inputs.input("torque_pct") == pytest.approx(gross - friction, abs=1e-9)

@@ -247,9 +247,8 @@ class Engine:
             is_fd=is_fd)
         inputs = self.inputs
         slot = kernel.find_slot(inputs.state.slots, arbitration_id)
-        if not context and rec is None or context and not (
-                slot >= 0 and len(data) >= inputs.state.slots[slot]["min_length"]):
-            st.ignored += 1  # a context frame too short: as the compiled loop leaves it
+        if rec is None and not (context and len(data) >= inputs.state.slots[slot]["min_length"]):
+            st.ignored += 1  # no record, or a context frame too short for its slot
             return
         if isinstance(rec, Rejected):
             st.reject(rec.reason.name)
